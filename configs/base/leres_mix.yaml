@@ -1,0 +1,8 @@
+# "LeReS mix": Taskonomy + 3D Ken Burns + DIML Outdoor (metric, UTS for the loss) + Holopix50k + HRWSI (UTSS).
+data:
+  train:
+    - {name: taskonomy}
+    - {name: kenburns3d}
+    - {name: diml_outdoor}
+    - {name: holopix50k}
+    - {name: hrwsi}

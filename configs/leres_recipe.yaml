@@ -1,0 +1,8 @@
+# The LeReS training scheme itself: LeReS network, LeReS mix, LeReS losses (ILNR + ranking + ...), SGD.
+_base_: [base/default.yaml, base/leres_sgd.yaml, base/leres_mix.yaml, base/eval_zero_shot.yaml]
+model:
+  name: leres_resnext101
+loss:
+  name: leres
+train:
+  run_dir: runs/leres_recipe

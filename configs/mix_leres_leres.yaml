@@ -1,0 +1,6 @@
+# GP² on the LeReS mix with the LeReS network (ResNeXt101), trained with L_mixture and the SGD scheme.
+_base_: [base/default.yaml, base/leres_sgd.yaml, base/leres_mix.yaml, base/eval_zero_shot.yaml]
+model:
+  name: leres_resnext101
+train:
+  run_dir: runs/mix_leres_leres

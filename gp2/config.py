@@ -1,0 +1,516 @@
+"""Typed, strict experiment configs loaded from YAML (DESIGN.md §7).
+
+A config file is YAML whose top-level sections mirror :class:`Config` (``data``, ``model``,
+``loss``, ``optim``, ``train``, ``eval``, ``demo``). ``_base_: [a.yaml, ...]`` (paths relative to
+the file) is merged first, the file on top: mappings merge key by key, everything else is
+replaced. Command-line overrides are dotted ``key=value`` pairs whose values are parsed as YAML
+and then typed by the schema, e.g. ``train.max_steps=200`` or ``data.roots.megadepth=/data/md``.
+
+Every unknown key is an error naming the key, the file that set it and the closest valid key;
+a value of the wrong type is an error naming the key and the expected type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import subprocess
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO_ROOT / "configs"
+DATA_ROOT_ENV = "GP2_DATA_ROOT"
+
+Precision = Literal["fp32", "bf16", "fp16"]
+
+
+class ConfigError(ValueError):
+    """A config problem, with the key, the file and the fix in its one-line message."""
+
+
+def _section(cls):
+    return dataclasses.dataclass(frozen=True, kw_only=True)(cls)
+
+
+@_section
+class DatasetSpec:
+    """One dataset of a training mixture or one evaluation set."""
+
+    name: str
+    """Registered dataset adapter name (``gp2.data.dataset_names()``)."""
+    split: str = "train"
+    """Manifest split."""
+    weight: float = 1.0
+    """Relative sampling probability within the mixture (> 0, finite)."""
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Extra keyword arguments of ``build_dataset`` (supervision, uts_ratio, num, size, ...)."""
+    protocol: str | None = None
+    """Evaluation protocol name (``gp2.evaluation.PROTOCOLS``); eval sets only."""
+    max_samples: int | None = None
+    """Evaluate on at most this many samples; eval sets only."""
+
+
+@_section
+class DataConfig:
+    """The training mixture, its augmentation and the loader."""
+
+    train: tuple[DatasetSpec, ...]
+    """Datasets of the mixture; each picked with probability weight / sum(weights)."""
+    roots: dict[str, str | None] = dataclasses.field(default_factory=dict)
+    """Dataset name -> folder as extracted (null: needs no root, e.g. procedural synthetic).
+    Datasets not listed use $GP2_DATA_ROOT/<name>."""
+    crop_size: tuple[int, int] = (384, 384)
+    """Training crop (H, W) in pixels; multiples of 32."""
+    hflip: float = 0.5
+    """Probability of a horizontal flip."""
+    transform: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Further keyword arguments of ``build_train_transform`` (scale/color jitter, ...)."""
+    num_workers: int = 0
+    """DataLoader worker processes per rank (0: load in the training process)."""
+    on_error: Literal["skip", "raise"] = "skip"
+    """Unreadable training sample: skip it (and count it) or raise."""
+    max_skip_fraction: float = 0.01
+    """Abort when more than this share of a dataset's samples could not be read."""
+
+
+@_section
+class ModelConfig:
+    """Which registered model to build (``gp2.models.model_names()``)."""
+
+    name: str
+    """Model preset, e.g. ``lite0_lrn``, ``b5_lrn``, ``small_lrn``, ``leres_resnext101``."""
+    pretrained: str | None = None
+    """Local file with encoder weights (no download), or null for random init."""
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Extra keyword arguments of ``build_model``."""
+    channels_last: bool = False
+    """Run the model in channels_last memory format (faster convolutions on GPUs)."""
+
+
+@_section
+class LossConfig:
+    """The training loss (``gp2.losses.build_loss``)."""
+
+    name: str = "gp2"
+    """Registered loss: ``gp2``, ``uts_only``, ``utss_only``, ``midas_ssi``, ``leres``, ..."""
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Extra keyword arguments of ``build_loss``."""
+    min_valid: int = 10
+    """Images with fewer valid pixels do not count in the batch mean."""
+
+
+@_section
+class OptimConfig:
+    """Optimizer, learning-rate schedule and gradient clipping."""
+
+    name: str = "lookahead_radam"
+    """timm optimizer name (``create_optimizer_v2``): ``lookahead_radam``, ``sgd``, ``adamw``."""
+    lr: float = 1e-3
+    """Peak learning rate."""
+    weight_decay: float = 0.0
+    """Weight decay (not applied to biases and norm layers)."""
+    momentum: float = 0.9
+    """Momentum (SGD only)."""
+    grad_clip: float = 0.0
+    """Clip the global gradient norm to this value (0: off)."""
+    scheduler: Literal["constant", "cosine", "multistep"] = "constant"
+    """Learning-rate schedule after warm-up."""
+    warmup_steps: int = 0
+    """Linear warm-up steps from ``warmup_start`` x lr to lr."""
+    warmup_start: float = 0.1
+    """Warm-up start as a fraction of lr."""
+    milestones: tuple[int, ...] = ()
+    """Steps at which ``multistep`` multiplies the lr by ``decay``."""
+    decay: float = 0.1
+    """Multiplicative lr decay at each milestone."""
+    min_lr_ratio: float = 0.0
+    """Final lr of ``cosine`` as a fraction of lr."""
+
+
+@_section
+class TrainConfig:
+    """The step loop, precision, checkpoints and logging."""
+
+    max_steps: int
+    """Optimizer steps to train for (the loop counts steps, not epochs)."""
+    run_dir: str
+    """Output folder: config.yaml, last.pt, best.pt, step_*.pt, tensorboard events."""
+    batch_size: int = 24
+    """Global batch size (split evenly across DDP ranks)."""
+    seed: int = 0
+    """Seed of model init, sampler and augmentation (each rank adds its rank)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """auto: CUDA when available."""
+    precision: Precision = "fp32"
+    """Autocast dtype; fp16 adds a GradScaler. Losses always run in fp32."""
+    log_every: int = 50
+    """Steps between scalar logs."""
+    image_every: int = 1000
+    """Steps between tensorboard image logs (0: off)."""
+    save_every: int = 1000
+    """Steps between checkpoints (last.pt is also written at the end and on SIGTERM)."""
+    keep_last: int = 3
+    """How many step_*.pt checkpoints to keep besides last.pt and best.pt (0: none)."""
+    resume: str = "auto"
+    """auto: continue from run_dir/last.pt if it exists; never: start fresh; or a .pt path."""
+    max_consecutive_nonfinite: int = 20
+    """Abort after this many consecutive steps with a non-finite loss or gradient."""
+    progress: bool = True
+    """Show a tqdm progress bar (rank 0)."""
+
+
+@_section
+class EvalConfig:
+    """Periodic validation; keeps best.pt by ``best_metric``."""
+
+    sets: tuple[DatasetSpec, ...] = ()
+    """Evaluation datasets (with ``protocol``)."""
+    every: int = 0
+    """Steps between validations (0: only after the last step)."""
+    best_metric: str = "uts.delta1_err"
+    """``<uts|utss>.<metric>`` averaged over the sets; lower is better."""
+    batch_size: int = 1
+    """Evaluation batch size."""
+
+
+@_section
+class DemoConfig:
+    """Extra runs that ``scripts/train.py`` trains the same way, for a side-by-side table."""
+
+    compare: tuple[str, ...] = ()
+    """Loss names; each trains a baseline in run_dir/<loss> with only the loss changed."""
+
+
+@_section
+class Config:
+    """A whole experiment."""
+
+    data: DataConfig
+    model: ModelConfig
+    train: TrainConfig
+    loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    demo: DemoConfig = dataclasses.field(default_factory=DemoConfig)
+
+    def __post_init__(self) -> None:
+        _check_consistency(self)
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+
+def find_config(name_or_path: str | Path) -> Path:
+    """A path as given, else ``configs/NAME`` or ``configs/NAME.yaml``."""
+    candidates = [Path(name_or_path), CONFIG_DIR / str(name_or_path)]
+    candidates.append(CONFIG_DIR / f"{name_or_path}.yaml")
+    for path in candidates:
+        if path.is_file():
+            return path
+    known = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    close = difflib.get_close_matches(Path(str(name_or_path)).stem, known, n=1)
+    hint = f" Did you mean {close[0]!r}?" if close else ""
+    raise ConfigError(f"config {str(name_or_path)!r} not found in . or {CONFIG_DIR}.{hint}")
+
+
+def load_config(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load, merge bases, apply ``key=value`` overrides and validate into a :class:`Config`."""
+    tree, origins = _load_tree(find_config(name_or_path), stack=())
+    for item in overrides:
+        key, value = parse_override(item)
+        _set_dotted(tree, key, value)
+        origins[key] = "command line"
+        for end in range(1, key.count(".") + 1):
+            origins.setdefault(".".join(key.split(".")[:end]), "command line")
+    return from_dict(tree, origins)
+
+
+def from_dict(tree: dict[str, Any], origins: dict[str, str] | None = None) -> Config:
+    """Validate a plain mapping (as read from YAML) into a :class:`Config`."""
+    return _convert(tree, Config, "", origins or {})
+
+
+def to_dict(obj: Any) -> Any:
+    """A config (or section) as plain YAML-safe data: dicts, lists, str, numbers, None."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def with_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
+    """A copy of ``cfg`` with dotted ``key=value`` overrides applied and validated."""
+    tree = to_dict(cfg)
+    for item in overrides:
+        key, value = parse_override(item)
+        _set_dotted(tree, key, value)
+    return from_dict(tree, {key: "override" for key, _ in map(parse_override, overrides)})
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    """Write the resolved config (plus the git commit as a comment) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = f"# resolved gp2 config; git commit {git_commit()}\n"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    os.replace(tmp, path)
+
+
+def git_commit() -> str:
+    """The repository's HEAD commit, or 'unknown' outside a git checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``"train.max_steps=200"`` -> ``("train.max_steps", 200)``; the value is parsed as YAML."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(
+            f"override {item!r} is not of the form key=value (e.g. train.max_steps=200)"
+        )
+    return key.strip(), yaml.safe_load(raw) if raw.strip() else None
+
+
+def resolve_root(cfg: DataConfig, dataset: str) -> str | None:
+    """The folder of ``dataset``: ``data.roots`` first, then ``$GP2_DATA_ROOT/<dataset>``.
+
+    A dataset mapped to null in ``data.roots`` needs no folder (procedural data).
+    """
+    if dataset in cfg.roots:
+        root = cfg.roots[dataset]
+    elif os.environ.get(DATA_ROOT_ENV):
+        root = str(Path(os.environ[DATA_ROOT_ENV]) / dataset)
+    else:
+        raise ConfigError(
+            f"dataset {dataset!r} has no root: set data.roots.{dataset}=DIR or {DATA_ROOT_ENV} "
+            f"(root = ${DATA_ROOT_ENV}/{dataset}), then prepare it with "
+            f"`python scripts/make_manifest.py {dataset} --root DIR --split train`"
+        )
+    if root is not None and not Path(root).is_dir():
+        raise ConfigError(
+            f"dataset {dataset!r}: root {root} does not exist; download and extract it there "
+            f"(or set data.roots.{dataset}=DIR), then run "
+            f"`python scripts/make_manifest.py {dataset} --root {root} --split train`"
+        )
+    return root
+
+
+# --- internals -------------------------------------------------------------------------------
+
+
+def _load_tree(path: Path, stack: tuple[Path, ...]) -> tuple[dict[str, Any], dict[str, str]]:
+    path = path.resolve()
+    if path in stack:
+        raise ConfigError(f"{path}: _base_ cycle through {' -> '.join(map(str, stack))}")
+    try:
+        tree = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}".replace("\n", " ")) from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: a config must be a mapping of sections")
+    bases = tree.pop("_base_", [])
+    bases = [bases] if isinstance(bases, str) else bases
+    merged: dict[str, Any] = {}
+    origins: dict[str, str] = {}
+    for base in bases:
+        base_tree, base_origins = _load_tree(path.parent / base, stack + (path,))
+        merged = _merge(merged, base_tree)
+        origins.update(base_origins)
+    merged = _merge(merged, tree)
+    origins.update({key: str(path) for key in _leaf_keys(tree)})
+    return merged, origins
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _leaf_keys(tree: Any, prefix: str = "") -> list[str]:
+    if not isinstance(tree, dict):
+        return [prefix]
+    keys = [prefix] if prefix else []
+    for key, value in tree.items():
+        keys += _leaf_keys(value, f"{prefix}.{key}" if prefix else str(key))
+    return keys
+
+
+def _set_dotted(tree: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    node: Any = tree
+    for part in parts[:-1]:
+        if isinstance(node, list):
+            node = node[_list_index(node, part, key)]
+        else:
+            node = node.setdefault(part, {})
+            if not isinstance(node, (dict, list)):
+                raise ConfigError(f"override {key}: {part!r} is not a section")
+    if isinstance(node, list):
+        node[_list_index(node, parts[-1], key)] = value
+    else:
+        node[parts[-1]] = value
+
+
+def _list_index(node: list, part: str, key: str) -> int:
+    if not part.isdigit() or int(part) >= len(node):
+        raise ConfigError(f"override {key}: {part!r} is not an index below {len(node)}")
+    return int(part)
+
+
+def _where(key: str, origins: dict[str, str]) -> str:
+    parts = key.split(".")
+    for end in range(len(parts), 0, -1):
+        origin = origins.get(".".join(parts[:end]))
+        if origin:
+            return origin
+    return "the config"
+
+
+def _type_name(hint: Any) -> str:
+    if isinstance(hint, type):
+        return hint.__name__
+    return str(hint).replace("typing.", "")
+
+
+def _convert(value: Any, hint: Any, key: str, origins: dict[str, str]) -> Any:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        return _convert_section(value, hint, key, origins)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _convert(value, arg, key, origins)
+            except ConfigError:
+                continue
+        raise _type_error(key, hint, value, origins)
+    if origin is Literal:
+        if value not in args:
+            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
+            hint_text = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"{key}: {value!r} is not one of {list(args)} ({_where(key, origins)}).{hint_text}"
+            )
+        return value
+    if origin is tuple:
+        return _convert_tuple(value, hint, key, origins)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise _type_error(key, hint, value, origins)
+        return {str(k): _convert(v, args[1], f"{key}.{k}", origins) for k, v in value.items()}
+    return _convert_scalar(value, hint, key, origins)
+
+
+def _convert_scalar(value: Any, hint: Any, key: str, origins: dict[str, str]) -> Any:
+    if hint is float and isinstance(value, str):
+        try:  # PyYAML reads "1e-3" (no dot) as a string
+            return float(value)
+        except ValueError:
+            pass
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint in (int, float, str, bool) and type(value) is hint:
+        return value
+    raise _type_error(key, hint, value, origins)
+
+
+def _convert_tuple(value: Any, hint: Any, key: str, origins: dict[str, str]) -> tuple:
+    args = typing.get_args(hint)
+    if not isinstance(value, (list, tuple)):
+        raise _type_error(key, hint, value, origins)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_convert(v, args[0], f"{key}.{i}", origins) for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise _type_error(key, hint, value, origins)
+    return tuple(_convert(v, a, f"{key}.{i}", origins) for i, (v, a) in enumerate(zip(value, args)))
+
+
+def _convert_section(value: Any, cls: type, key: str, origins: dict[str, str]) -> Any:
+    if not isinstance(value, dict):
+        raise _type_error(key or "config", cls, value, origins)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name in value:
+        if name not in fields:
+            full = f"{key}.{name}" if key else str(name)
+            close = difflib.get_close_matches(str(name), list(fields), n=1, cutoff=0.5)
+            hint = f" Did you mean {(key + '.' if key else '') + close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"unknown config key {full!r} in {_where(full, origins)}.{hint} "
+                f"Valid keys{' of ' + key if key else ''}: {', '.join(fields)}"
+            )
+    kwargs = {}
+    for name, field in fields.items():
+        full = f"{key}.{name}" if key else name
+        if name in value:
+            kwargs[name] = _convert(value[name], hints[name], full, origins)
+        elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+            raise ConfigError(
+                f"missing config key {full!r} ({_type_name(hints[name])}) in {key or 'the config'}"
+            )
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key or 'config'}: {err}") from None
+
+
+def _type_error(key: str, hint: Any, value: Any, origins: dict[str, str]) -> ConfigError:
+    return ConfigError(
+        f"config key {key!r} ({_where(key, origins)}) must be {_type_name(hint)}, "
+        f"got {type(value).__name__} {value!r}"
+    )
+
+
+def _check_consistency(cfg: Config) -> None:
+    """Cross-field checks: each message names the key and the fix."""
+    if not cfg.data.train:
+        raise ConfigError("data.train is empty: list at least one dataset")
+    for i, spec in enumerate(cfg.data.train):
+        if not (spec.weight > 0 and spec.weight < float("inf")):
+            raise ConfigError(f"data.train.{i}.weight ({spec.name}) must be finite and > 0")
+    for name, value in (
+        ("train.max_steps", cfg.train.max_steps),
+        ("train.batch_size", cfg.train.batch_size),
+    ):
+        if value <= 0:
+            raise ConfigError(f"{name} must be > 0, got {value}")
+    if any(size % 32 for size in cfg.data.crop_size):
+        raise ConfigError(f"data.crop_size {cfg.data.crop_size} must be multiples of 32")
+    if not 0.0 <= cfg.data.max_skip_fraction <= 1.0:
+        raise ConfigError("data.max_skip_fraction must be in [0, 1]")
+    if cfg.optim.scheduler == "multistep" and not cfg.optim.milestones:
+        raise ConfigError("optim.scheduler=multistep needs optim.milestones (steps)")
+    section, _, _ = cfg.eval.best_metric.partition(".")
+    if section not in ("uts", "utss"):
+        raise ConfigError(
+            f"eval.best_metric {cfg.eval.best_metric!r} must be uts.<metric> or utss.<metric>"
+        )
