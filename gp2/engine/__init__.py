@@ -1,0 +1,1 @@
+"""Training engine: the step loop, checkpoints, precision and data parallelism."""

@@ -1,0 +1,136 @@
+"""Atomic checkpoints: ``last.pt``, the latest k ``step_*.pt`` and ``best.pt`` in a run directory.
+
+A checkpoint is a plain dict of tensors and primitive containers, so it loads with
+``torch.load(weights_only=True)``. It always carries ``"model_config"`` and ``"model"`` (the
+unwrapped state dict), which is all ``gp2.models.load_model`` needs.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+LAST = "last.pt"
+BEST = "best.pt"
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
+    """Write ``state`` to ``path`` via a temp file and ``os.replace``: a kill never leaves half."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint with ``weights_only=True``; a one-line error names a bad file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises several types for truncated or foreign files
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ValueError(
+            f"checkpoint {path} cannot be read ({reason}); delete it or pick another"
+        ) from None
+    if not isinstance(state, dict) or "model" not in state or "model_config" not in state:
+        raise ValueError(f"checkpoint {path} lacks 'model'/'model_config'; not a gp2 checkpoint")
+    return state
+
+
+class CheckpointManager:
+    """Saves into ``run_dir``: ``last.pt`` every time, ``step_XXXXXXXX.pt`` (keep ``keep_last``)
+    at periodic saves, ``best.pt`` when asked."""
+
+    def __init__(self, run_dir: str | Path, keep_last: int = 3) -> None:
+        self.run_dir = Path(run_dir)
+        self.keep_last = keep_last
+
+    @property
+    def last(self) -> Path:
+        return self.run_dir / LAST
+
+    @property
+    def best(self) -> Path:
+        return self.run_dir / BEST
+
+    def save(self, state: dict[str, Any], step: int, *, periodic: bool = False) -> Path:
+        """Write ``last.pt`` (and a kept ``step_*.pt`` copy when ``periodic``)."""
+        save_checkpoint(self.last, state)
+        if periodic and self.keep_last > 0:
+            _link_or_copy(self.last, self.run_dir / f"step_{step:08d}.pt")
+            for old in self.step_checkpoints()[: -self.keep_last]:
+                old.unlink(missing_ok=True)
+        return self.last
+
+    def save_best(self) -> Path:
+        """Make ``best.pt`` a copy of the ``last.pt`` just written."""
+        _link_or_copy(self.last, self.best)
+        return self.best
+
+    def step_checkpoints(self) -> list[Path]:
+        """The kept ``step_*.pt`` files, oldest first."""
+        return sorted(self.run_dir.glob("step_*.pt"))
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    # A hard link costs nothing; a later os.replace of last.pt leaves the linked inode intact.
+    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+
+
+def capture_rng_state() -> dict[str, Any]:
+    """torch / CUDA / numpy / python RNG states as tensors and primitives (weights_only-safe)."""
+    np_state = np.random.get_state(legacy=False)
+    version, mt_state, gauss = random.getstate()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+            "pos": int(np_state["state"]["pos"]),
+            "has_gauss": int(np_state["has_gauss"]),
+            "gauss": float(np_state["gauss"]),
+        },
+        "python": {"version": version, "state": list(mt_state), "gauss": gauss},
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of :func:`capture_rng_state`."""
+    torch.set_rng_state(state["torch"])
+    numpy_state = state["numpy"]
+    np.random.set_state(
+        {
+            "bit_generator": "MT19937",
+            "state": {
+                "key": numpy_state["key"].numpy().astype(np.uint32),
+                "pos": numpy_state["pos"],
+            },
+            "has_gauss": numpy_state["has_gauss"],
+            "gauss": numpy_state["gauss"],
+        }
+    )
+    python = state["python"]
+    random.setstate((python["version"], tuple(python["state"]), python["gauss"]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
