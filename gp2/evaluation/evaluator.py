@@ -1,0 +1,312 @@
+"""Score a model, or saved predictions of any method, under a benchmark protocol.
+
+One path after the forward pass: each prediction (any resolution, in a declared ``space``) is
+resized bilinearly to the full GT resolution *in that space* (log space for a log-depth model,
+as the official GP² code), aligned both ways (UTS and UTSS) and scored per image; a dataset's
+numbers are means over images (see ``gp2.evaluation.metrics``).
+
+Inference (DESIGN.md §5): the border-cropped RGB image is resized with cv2 bilinear so that its
+shorter side is ``short_side`` (384), each side rounded to a multiple of 32.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from tqdm import tqdm
+
+from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS, depth_metrics, mean_over_images
+from gp2.evaluation.protocols import (
+    ALIGNMENTS,
+    DEFAULT_ALIGNMENT,
+    Protocol,
+    align_uts,
+    align_utss,
+    crop_sample,
+    protocol_for,
+    valid_mask,
+)
+from gp2.geometry import num_valid, unproject
+from gp2.registry import METRICS
+
+PREDICTION_SPACES = ("log_depth", "depth", "disparity", "log_disparity")
+# A prediction whose aspect ratio differs more than this from the GT's is the wrong image (or
+# transposed); resizing to a multiple of 32 changes the ratio by a few percent at most.
+ASPECT_TOLERANCE = 0.1
+Predictor = Callable[[list[dict[str, Any]]], list[Tensor]]
+
+
+# --- inference ---------------------------------------------------------------------------------
+
+
+def network_input_size(height: int, width: int, short_side: int = 384, multiple: int = 32):
+    """``(h, w)`` of the network input: shorter side -> ``short_side``, sides rounded to the
+    nearest multiple of ``multiple`` (at least one multiple); squares become short x short."""
+    scale = short_side / min(height, width)
+
+    def snap(x: float) -> int:
+        return max(multiple, int(math.floor(x * scale / multiple + 0.5)) * multiple)
+
+    return snap(height), snap(width)
+
+
+def resize_image(image: Tensor, size: tuple[int, int]) -> Tensor:
+    """RGB ``[3,H,W]`` in [0,1] -> ``[3,h,w]`` with cv2 bilinear, as the official eval."""
+    if tuple(image.shape[-2:]) == tuple(size):
+        return image
+    array = image.permute(1, 2, 0).cpu().numpy()
+    resized = cv2.resize(array, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+    return torch.from_numpy(np.ascontiguousarray(resized)).permute(2, 0, 1)
+
+
+def model_predictor(
+    model: torch.nn.Module, device: str = "cpu", short_side: int = 384
+) -> Predictor:
+    """A predictor running ``model`` (``forward(image [B,3,h,w]) -> [B,1,h,w]`` in its
+    ``output_space``) at network resolution; samples of one size share a forward pass."""
+
+    def predict(samples: list[dict[str, Any]]) -> list[Tensor]:
+        sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
+        images = [resize_image(s["image"], size) for s, size in zip(samples, sizes)]
+        groups = [images] if len(set(sizes)) == 1 else [[image] for image in images]
+        outputs: list[Tensor] = []
+        with torch.inference_mode():
+            for group in groups:
+                batch = torch.stack(group).to(device=device, dtype=torch.float32)
+                outputs.extend(model(batch).float())
+        return outputs
+
+    return predict
+
+
+# --- one prediction -> one row -----------------------------------------------------------------
+
+
+def resize_prediction(values: Tensor, size: tuple[int, int]) -> Tensor:
+    """``[h,w]``/``[1,h,w]``/``[1,1,h,w]`` -> ``[1,1,H,W]``, bilinear (align_corners=False)."""
+    values = values.reshape(1, 1, *values.shape[-2:]).float()
+    if tuple(values.shape[-2:]) == tuple(size):
+        return values
+    return F.interpolate(values, size=size, mode="bilinear", align_corners=False)
+
+
+def check_prediction(values: Tensor, space: str, gt_size: tuple[int, int], sample_id: str) -> None:
+    """Raise ``ValueError`` naming the sample when a prediction cannot be in ``space`` or does not
+    have the GT's aspect ratio."""
+    if space not in PREDICTION_SPACES:
+        raise ValueError(f"unknown prediction space {space!r}; use one of {PREDICTION_SPACES}")
+    squeezed = values.squeeze()
+    if squeezed.ndim != 2:
+        raise ValueError(
+            f"sample {sample_id}: prediction must be one map [H,W], got {tuple(values.shape)}"
+        )
+    height, width = squeezed.shape
+    aspect, gt_aspect = width / height, gt_size[1] / gt_size[0]
+    if abs(aspect / gt_aspect - 1.0) > ASPECT_TOLERANCE:
+        raise ValueError(
+            f"sample {sample_id}: prediction is {height}x{width} but the GT is "
+            f"{gt_size[0]}x{gt_size[1]} (aspect {aspect:.3f} vs {gt_aspect:.3f}): "
+            "wrong file, or transposed?"
+        )
+    if not bool(torch.isfinite(squeezed).all()):
+        raise ValueError(f"sample {sample_id}: prediction holds NaN or inf values")
+    if space in ("depth", "disparity") and not bool((squeezed > 0).all()):
+        raise ValueError(
+            f"sample {sample_id}: a {space} prediction must be > 0 everywhere, but its minimum is "
+            f"{float(squeezed.min()):.4g}. Log values? Pass the right --space "
+            f"(one of {', '.join(PREDICTION_SPACES)})."
+        )
+
+
+def log_depth_and_disparity(values: Tensor, space: str) -> tuple[Tensor, Tensor]:
+    """The log-depth (for UTS) and disparity (for UTSS) a prediction in ``space`` stands for."""
+    if space == "log_depth":
+        return values, torch.exp(-values)
+    if space == "log_disparity":
+        return -values, torch.exp(values)
+    if space == "depth":
+        return torch.log(values), 1.0 / values
+    if space == "disparity":
+        return -torch.log(values), values
+    raise ValueError(f"unknown prediction space {space!r}; use one of {PREDICTION_SPACES}")
+
+
+def score_prediction(
+    prediction: Tensor, space: str, sample: dict[str, Any], protocol: Protocol
+) -> dict[str, Any]:
+    """One CSV row: ``id``, ``num_valid`` and ``<alignment>_<metric>`` for both alignments.
+
+    ``sample`` is already border-cropped; ``prediction`` (any resolution, in ``space``) frames the
+    same view and is resized to the GT here.
+    """
+    depth_gt = sample["target"][None].float()
+    device = prediction.device
+    depth_gt, mask = depth_gt.to(device), sample["mask"][None].to(device)
+    check_prediction(prediction, space, tuple(depth_gt.shape[-2:]), sample["id"])
+    values = resize_prediction(prediction, tuple(depth_gt.shape[-2:]))
+    valid = valid_mask(depth_gt, mask, protocol)
+    log_depth, disparity = log_depth_and_disparity(values, space)
+    aligned = {
+        "uts": align_uts(log_depth, depth_gt, valid),
+        "utss": align_utss(disparity, depth_gt, valid, protocol.depth_cap),
+    }
+    row: dict[str, Any] = {"id": sample["id"], "num_valid": int(num_valid(valid)[0])}
+    for alignment, depth_pred in aligned.items():
+        for name, value in depth_metrics(depth_pred, depth_gt, valid).items():
+            row[f"{alignment}_{name}"] = float(value[0])
+        if protocol.points:
+            row.update(_point_row(alignment, depth_pred, depth_gt, valid, sample))
+    return row
+
+
+def _point_row(alignment, depth_pred, depth_gt, valid, sample) -> dict[str, float]:
+    intrinsics = sample.get("intrinsics")
+    if intrinsics is None:
+        raise ValueError(
+            f"sample {sample['id']}: protocol scores point clouds but the sample has no intrinsics"
+        )
+    k = intrinsics.to(depth_gt.device, torch.float32)[None]
+    safe_pred = torch.where(valid, depth_pred, 0.0)
+    points_pred, points_gt = (
+        unproject(safe_pred, k),
+        unproject(torch.where(valid, depth_gt, 0.0), k),
+    )
+    return {
+        f"{alignment}_{name}": float(METRICS.get(name)(points_pred, points_gt, valid)[0])
+        for name in POINT_METRICS
+    }
+
+
+# --- datasets ----------------------------------------------------------------------------------
+
+
+def prepare_sample(sample: dict[str, Any], protocol: Protocol) -> dict[str, Any]:
+    """Check the GT is depth, crop the border, and remember the uncropped frame."""
+    if sample.get("target_kind", "depth") != "depth":
+        raise ValueError(
+            f"sample {sample.get('id')}: evaluation needs depth GT, the dataset serves "
+            f"{sample.get('target_kind')} (build it with supervision='metric')"
+        )
+    cropped = crop_sample(sample, protocol.border_crop)
+    cropped["uncropped_size"] = tuple(sample["target"].shape[-2:])
+    cropped["border_crop"] = protocol.border_crop
+    return cropped
+
+
+def score_rows(
+    dataset: Sequence[dict[str, Any]],
+    predictor: Predictor,
+    space: str,
+    protocol: Protocol,
+    *,
+    device: str = "cpu",
+    batch_size: int = 1,
+    progress: bool = True,
+    max_samples: int | None = None,
+) -> list[dict[str, Any]]:
+    """Per-sample rows for the first ``max_samples`` (default all) samples of ``dataset``."""
+    total = len(dataset) if max_samples is None else min(max_samples, len(dataset))
+    rows: list[dict[str, Any]] = []
+    name = getattr(dataset, "name", protocol.name)
+    with tqdm(total=total, desc=f"eval {name}", unit="img", disable=not progress) as bar:
+        for start in range(0, total, batch_size):
+            samples = [
+                prepare_sample(dataset[i], protocol)
+                for i in range(start, min(start + batch_size, total))
+            ]
+            for sample, prediction in zip(samples, predictor(samples), strict=True):
+                rows.append(score_prediction(prediction.to(device), space, sample, protocol))
+            bar.update(len(samples))
+    return rows
+
+
+def summarize(rows: list[dict[str, Any]], protocol: Protocol, space: str) -> dict[str, Any]:
+    """``{"uts": {metric: mean}, "utss": {...}, "num_samples": n, ...}`` from per-sample rows."""
+    names = DEPTH_METRICS + (POINT_METRICS if protocol.points else ())
+    counts = [row["num_valid"] for row in rows]
+    summary: dict[str, Any] = {
+        alignment: {
+            name: mean_over_images([r[f"{alignment}_{name}"] for r in rows], counts)
+            for name in names
+        }
+        for alignment in ALIGNMENTS
+    }
+    summary["num_samples"] = len(rows)
+    summary["num_scored"] = sum(1 for r in rows if r["num_valid"] > 10)
+    summary["default_alignment"] = DEFAULT_ALIGNMENT[space]
+    summary["headline"] = protocol.headline
+    return summary
+
+
+def evaluate_predictions(
+    dataset: Sequence[dict[str, Any]],
+    predictor: Predictor,
+    space: str,
+    protocol: str | Protocol | None = None,
+    *,
+    device: str = "cpu",
+    batch_size: int = 1,
+    progress: bool = True,
+    max_samples: int | None = None,
+    return_rows: bool = False,
+) -> dict[str, Any]:
+    """Score what ``predictor(samples) -> [prediction [1,h,w] in space]`` returns for each
+    (border-cropped) sample; the summary gets ``"rows"`` too when ``return_rows``."""
+    protocol = protocol_for(dataset, protocol)
+    rows = score_rows(
+        dataset,
+        predictor,
+        space,
+        protocol,
+        device=device,
+        batch_size=batch_size,
+        progress=progress,
+        max_samples=max_samples,
+    )
+    summary = summarize(rows, protocol, space)
+    if return_rows:
+        summary["rows"] = rows
+    return summary
+
+
+def evaluate_model(
+    model: torch.nn.Module,
+    dataset: Sequence[dict[str, Any]],
+    protocol: str | Protocol | None = None,
+    *,
+    device: str = "cpu",
+    batch_size: int = 1,
+    progress: bool = True,
+    max_samples: int | None = None,
+    short_side: int = 384,
+    return_rows: bool = False,
+) -> dict[str, Any]:
+    """Run ``model`` on ``dataset`` and score it under ``protocol`` (default: the dataset's).
+
+    Returns ``{"uts": {metric: v}, "utss": {metric: v}, "num_samples": n, ...}``; the model is put
+    in eval mode for the run and its training mode restored afterwards.
+    """
+    space = getattr(model, "output_space", "log_depth")
+    was_training = model.training
+    model.eval()
+    try:
+        return evaluate_predictions(
+            dataset,
+            model_predictor(model, device, short_side),
+            space,
+            protocol,
+            device=device,
+            batch_size=batch_size,
+            progress=progress,
+            max_samples=max_samples,
+            return_rows=return_rows,
+        )
+    finally:
+        model.train(was_training)

@@ -1,0 +1,174 @@
+"""Depth and point-cloud error metrics: pure functions, per image, over valid pixels only.
+
+Every depth metric has the signature ``metric(depth_pred, depth_gt, mask) -> Tensor[B]``: both
+depths are ``[B,1,H,W]`` in the same unit (the prediction already aligned to the GT), ``mask``
+a bool map of that shape. Invalid pixels may hold anything (0, inf, NaN) and never reach a value.
+Point metrics take camera-frame points ``[B,H,W,3]`` and the same ``[B,1,H,W]`` mask.
+
+All values are fractions or plain units (no x100): ``delta1_err`` is the share of valid pixels
+with ``max(d/d*, d*/d) > 1.25`` (an error rate, lower is better), as the official GP² code.
+Datasets are summarised by :func:`mean_over_images`: the mean of the per-image values over the
+images with more than ``MIN_VALID_PIXELS`` valid pixels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from gp2.geometry import check_map_and_mask, masked_mean, num_valid
+from gp2.registry import METRICS
+
+MIN_VALID_PIXELS = 10  # official GP² eval: an image counts when it has *more than* 10 valid pixels
+DEPTH_METRICS = (
+    "delta1_err",
+    "rel",
+    "sq_rel",
+    "rmse",
+    "rmse_log",
+    "log10",
+    "delta2_err",
+    "delta3_err",
+    "silog",
+)
+POINT_METRICS = ("point_rmse", "point_rel")
+
+
+def _valid(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    check_map_and_mask(depth_pred, mask, "depth_pred")
+    check_map_and_mask(depth_gt, mask, "depth_gt")
+    return mask & (depth_gt > 0) & (depth_pred > 0) & depth_gt.isfinite() & depth_pred.isfinite()
+
+
+def _safe(x: Tensor, valid: Tensor, fill: float = 1.0) -> Tensor:
+    # Replace invalid pixels *before* log/division so no NaN or inf is ever created there.
+    return torch.where(valid, x, torch.full((), fill, dtype=x.dtype, device=x.device))
+
+
+def _log_ratio(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    """``log(d) - log(d*)`` (natural log) at valid pixels, 0 elsewhere; and the valid mask."""
+    valid = _valid(depth_pred, depth_gt, mask)
+    return torch.log(_safe(depth_pred, valid)) - torch.log(_safe(depth_gt, valid)), valid
+
+
+@METRICS.register("rel")
+def abs_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."""
+    valid = _valid(depth_pred, depth_gt, mask)
+    gt = _safe(depth_gt, valid)
+    return masked_mean((_safe(depth_pred, valid) - gt).abs() / gt, valid)
+
+
+@METRICS.register("sq_rel")
+def sq_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."""
+    valid = _valid(depth_pred, depth_gt, mask)
+    gt = _safe(depth_gt, valid)
+    return masked_mean((_safe(depth_pred, valid) - gt) ** 2 / gt, valid)
+
+
+@METRICS.register("rmse")
+def rmse(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."""
+    valid = _valid(depth_pred, depth_gt, mask)
+    return torch.sqrt(masked_mean((_safe(depth_pred, valid) - _safe(depth_gt, valid)) ** 2, valid))
+
+
+@METRICS.register("rmse_log")
+def rmse_log(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``."""
+    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
+    return torch.sqrt(masked_mean(log_ratio**2, valid))
+
+
+@METRICS.register("log10")
+def log10(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """Mean ``|log10 d - log10 d*|`` per image, ``[B]``."""
+    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
+    return masked_mean(log_ratio.abs() / math.log(10.0), valid)
+
+
+@METRICS.register("silog")
+def silog(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` the
+    natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``."""
+    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
+    variance = masked_mean(log_ratio**2, valid) - masked_mean(log_ratio, valid) ** 2
+    return torch.sqrt(variance.clamp(min=0.0))
+
+
+def delta_error(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, threshold: float) -> Tensor:
+    """Share of valid pixels with ``max(d/d*, d*/d) > threshold`` per image, ``[B]``."""
+    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
+    # |log(d/d*)| > log(thr)  <=>  max(d/d*, d*/d) > thr, without two divisions.
+    bad = log_ratio.abs() > math.log(threshold)
+    return masked_mean(bad.to(depth_pred.dtype), valid)
+
+
+@METRICS.register("delta1_err")
+def delta1_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """delta < 1.25 reported as an error rate: share of pixels with ratio > 1.25, ``[B]``."""
+    return delta_error(depth_pred, depth_gt, mask, 1.25)
+
+
+@METRICS.register("delta2_err")
+def delta2_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """Share of valid pixels with ratio > 1.25^2, ``[B]``."""
+    return delta_error(depth_pred, depth_gt, mask, 1.25**2)
+
+
+@METRICS.register("delta3_err")
+def delta3_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+    """Share of valid pixels with ratio > 1.25^3, ``[B]``."""
+    return delta_error(depth_pred, depth_gt, mask, 1.25**3)
+
+
+def _point_distance(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    if points_pred.shape != points_gt.shape or points_pred.ndim != 4 or points_pred.shape[-1] != 3:
+        raise ValueError(
+            f"points must both be [B,H,W,3], got {tuple(points_pred.shape)} and "
+            f"{tuple(points_gt.shape)}"
+        )
+    if mask.shape != (points_gt.shape[0], 1, *points_gt.shape[1:3]) or mask.dtype != torch.bool:
+        raise ValueError(f"mask must be bool [B,1,H,W] like the points, got {tuple(mask.shape)}")
+    finite = points_pred.isfinite().all(-1) & points_gt.isfinite().all(-1)
+    valid = mask & finite[:, None]
+    diff = torch.where(finite[..., None], points_pred - points_gt, 0.0)
+    return diff.norm(dim=-1)[:, None], valid
+
+
+@METRICS.register("point_rmse")
+def point_rmse(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> Tensor:
+    """Pointwise RMSE ``sqrt(mean ||p - p*||^2)`` per image, ``[B]`` (unit of the points)."""
+    distance, valid = _point_distance(points_pred, points_gt, mask)
+    return torch.sqrt(masked_mean(distance**2, valid))
+
+
+@METRICS.register("point_rel")
+def point_rel(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> Tensor:
+    """Relative point error ``mean ||p - p*|| / ||p*||`` per image, ``[B]``."""
+    distance, valid = _point_distance(points_pred, points_gt, mask)
+    norm_gt = torch.where(mask[:, 0], points_gt.nan_to_num().norm(dim=-1), 0.0)[:, None]
+    valid = valid & (norm_gt > 0)
+    return masked_mean(distance / torch.where(valid, norm_gt, 1.0), valid)
+
+
+def depth_metrics(
+    depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, names: tuple[str, ...] = DEPTH_METRICS
+) -> dict[str, Tensor]:
+    """Every metric in ``names`` (registered in ``METRICS``) per image: ``{name: [B]}``."""
+    return {name: METRICS.get(name)(depth_pred, depth_gt, mask) for name in names}
+
+
+def counts_toward_mean(mask: Tensor) -> Tensor:
+    """Per image ``[B]`` bool: does the image have enough valid pixels to be averaged?"""
+    return num_valid(mask) > MIN_VALID_PIXELS
+
+
+def mean_over_images(values: list[float], num_valid_pixels: list[int]) -> float | None:
+    """Mean of per-image ``values`` over images with more than ``MIN_VALID_PIXELS`` valid
+    pixels; ``None`` when no image qualifies (never a silent NaN)."""
+    kept = [v for v, n in zip(values, num_valid_pixels) if n > MIN_VALID_PIXELS]
+    return sum(kept) / len(kept) if kept else None

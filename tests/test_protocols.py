@@ -1,0 +1,116 @@
+import pytest
+import torch
+import torch.nn.functional as F
+
+from gp2.evaluation import PROTOCOLS, get_protocol, score_prediction
+from gp2.evaluation.evaluator import prepare_sample
+from gp2.evaluation.protocols import crop_sample, valid_mask
+
+
+def _scene(seed=0, h=24, w=32, cap=10.0):
+    g = torch.Generator().manual_seed(seed)
+    depth = 0.5 + 6 * torch.rand(1, h, w, generator=g)
+    depth[0, :3] = cap + 5  # beyond the cap: invalid under the protocol
+    mask = torch.rand(1, h, w, generator=g) > 0.1
+    intrinsics = torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]])
+    return {
+        "image": torch.rand(3, h, w, generator=g),
+        "target": depth,
+        "mask": mask,
+        "intrinsics": intrinsics,
+        "target_kind": "depth",
+        "id": f"s{seed}",
+    }
+
+
+def _score(prediction, space, protocol="tum", seed=0):
+    sample = prepare_sample(_scene(seed), get_protocol(protocol))
+    return score_prediction(prediction, space, sample, get_protocol(protocol))
+
+
+def test_table_has_the_paper_settings():
+    assert PROTOCOLS["nyu"].border_crop == 8 and PROTOCOLS["nyu"].depth_cap == 10
+    assert PROTOCOLS["nyu"].headline == PROTOCOLS["tum"].headline == "delta1_err"
+    for name in ("sintel", "eth3d"):
+        assert PROTOCOLS[name].depth_cap == 72 and PROTOCOLS[name].headline == "rel"
+    assert PROTOCOLS["ibims1"].headline == "rel" and PROTOCOLS["synthetic"].depth_cap == 80
+    with pytest.raises(KeyError, match="ibims1"):
+        get_protocol("ibims")
+
+
+def test_exact_scale_of_gt_scores_zero_under_uts():
+    depth = _scene()["target"]
+    row = _score(torch.log(3.7 * depth), "log_depth")
+    assert row["uts_rel"] == pytest.approx(0, abs=1e-6)
+    assert row["uts_delta1_err"] == 0 and row["uts_rmse"] == pytest.approx(0, abs=1e-5)
+
+
+def test_exact_affine_disparity_scores_zero_under_utss_and_badly_under_uts():
+    depth = _scene()["target"]
+    disparity = 2.0 / depth + 0.8  # a shift no scale can undo
+    row = _score(disparity, "disparity")
+    assert row["utss_rel"] == pytest.approx(0, abs=1e-5)
+    assert row["utss_delta1_err"] == 0
+    assert row["uts_rel"] > 0.2 and row["uts_delta1_err"] > 0.2
+
+
+def test_spaces_describe_the_same_prediction():
+    depth = _scene()["target"] * torch.exp(0.2 * torch.randn(1, 24, 32))
+    rows = [
+        _score(torch.log(depth), "log_depth"),
+        _score(depth, "depth"),
+        _score(1 / depth, "disparity"),
+        _score(-torch.log(depth), "log_disparity"),
+    ]
+    for key in rows[0]:
+        if key != "id":
+            assert all(r[key] == pytest.approx(rows[0][key], rel=1e-4, abs=1e-6) for r in rows), key
+
+
+def test_cap_and_mask_define_the_scored_pixels():
+    sample = _scene()
+    valid = valid_mask(sample["target"][None], sample["mask"][None], get_protocol("tum"))
+    assert not valid[0, 0, :3].any()
+    row = _score(torch.log(sample["target"]), "log_depth")
+    assert row["num_valid"] == int(valid.sum())
+    assert int(valid.sum()) == int((sample["mask"][:, 3:]).sum())
+
+
+def test_border_crop_cuts_maps_and_moves_the_principal_point():
+    sample = _scene(h=40, w=50)
+    cropped = crop_sample(sample, 8)
+    assert cropped["image"].shape == (3, 24, 34) and cropped["target"].shape == (1, 24, 34)
+    assert torch.equal(cropped["target"], sample["target"][:, 8:-8, 8:-8])
+    assert cropped["intrinsics"][0, 2] == 25 - 8 and sample["intrinsics"][0, 2] == 25
+    nyu = prepare_sample(sample, get_protocol("nyu"))
+    assert nyu["uncropped_size"] == (40, 50) and nyu["mask"].shape == (1, 24, 34)
+
+
+def test_low_resolution_log_depth_is_upsampled_bilinearly_in_log_space():
+    low = torch.log(torch.rand(1, 6, 8) + 1.0)
+    up = F.interpolate(low[None], size=(24, 32), mode="bilinear", align_corners=False)
+    assert _score(low, "log_depth") == _score(up[0], "log_depth")
+    # Upsampling the same prediction in depth space is a different (arithmetic) mean.
+    assert _score(torch.exp(low), "depth")["utss_rel"] != _score(up[0], "log_depth")["utss_rel"]
+
+
+@pytest.mark.parametrize(
+    "prediction, space, message",
+    [
+        (torch.ones(32, 24), "depth", "aspect"),
+        (-torch.ones(24, 32), "depth", "> 0"),
+        (torch.full((24, 32), float("nan")), "log_depth", "NaN"),
+        (torch.ones(2, 24, 32), "log_depth", "one map"),
+    ],
+)
+def test_bad_predictions_name_the_sample(prediction, space, message):
+    with pytest.raises(ValueError, match=f"s0.*{message}|{message}.*s0"):
+        _score(prediction, space)
+
+
+def test_point_metrics_under_synthetic_protocol():
+    depth = _scene()["target"]
+    row = _score(torch.log(2 * depth), "log_depth", protocol="synthetic")
+    assert row["uts_point_rmse"] == pytest.approx(0, abs=1e-4)
+    row = _score(torch.log(depth) + 0.1 * torch.randn(1, 24, 32), "log_depth", "synthetic")
+    assert row["uts_point_rmse"] > 0.01 and row["uts_point_rel"] > 0.01
