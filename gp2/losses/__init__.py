@@ -1,0 +1,70 @@
+"""Public loss API of gp2: GP²'s L_UTS / L_UTSS mixture and the baselines' losses.
+
+Every loss takes ``[B,1,H,W]`` maps and a bool ``mask`` (True = valid), works per image over
+valid pixels only, in float32 even under autocast, and returns a per-image ``Tensor[B]``;
+:func:`reduce_batch` averages it over images with enough valid pixels. Invalid pixels may hold
+anything (0, inf, NaN). Spaces: ``log_depth`` is the natural log of depth, ``disparity = 1/depth``.
+
+Use the GP² loss in your own model::
+
+    import torch
+    from gp2.losses import gp2_loss, reduce_batch
+
+    log_depth = model(image)                      # [B,1,H,W], natural-log depth
+    # target: depth (any scale) on UTS rows, disparity (any scale and shift) on the others
+    per_image = gp2_loss(log_depth, target, mask, is_uts)   # mask bool [B,1,H,W], is_uts bool [B]
+    loss = reduce_batch(per_image, mask)          # scalar, 0 if no image has >= 10 valid pixels
+    loss.backward()
+
+Or by name, with each term for logging::
+
+    from gp2.losses import build_loss
+    loss_fn = build_loss("gp2")                   # see loss_names()
+    per_image, terms = loss_fn(log_depth, target, mask, is_uts)   # terms: {"uts": [B], "utss": [B]}
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gp2.losses.core import gp2_loss, reduce_batch, uts_loss, utss_loss
+from gp2.losses.gradient import megadepth_gradient_loss, multiscale_gradient
+from gp2.losses.leres import edge_ranking_loss, ilnr_loss, msgil_loss
+from gp2.losses.midas import midas_gradient_loss, midas_loss, midas_ssi_loss
+from gp2.losses.registered import Loss
+from gp2.losses.silog import silog_loss
+from gp2.registry import LOSSES
+
+
+def build_loss(name: str, **kwargs: Any) -> Loss:
+    """The registered loss ``name`` built with ``kwargs``; a miss lists the known names.
+
+    The result is called as ``loss(log_depth, target, mask, is_uts, image=None)`` and returns
+    ``(per_image_total [B], {term_name: [B]})``.
+    """
+    return LOSSES.build(name, **kwargs)
+
+
+def loss_names() -> list[str]:
+    """Names accepted by :func:`build_loss`, sorted."""
+    return LOSSES.names()
+
+
+__all__ = [
+    "Loss",
+    "build_loss",
+    "edge_ranking_loss",
+    "gp2_loss",
+    "ilnr_loss",
+    "loss_names",
+    "megadepth_gradient_loss",
+    "midas_gradient_loss",
+    "midas_loss",
+    "midas_ssi_loss",
+    "msgil_loss",
+    "multiscale_gradient",
+    "reduce_batch",
+    "silog_loss",
+    "uts_loss",
+    "utss_loss",
+]

@@ -1,0 +1,267 @@
+"""The GP² losses: L_UTS, L_UTSS, their mixture, and the shared input handling.
+
+Spaces (DESIGN.md §2-§3): ``log_depth`` ``l`` is the network output; ``depth = exp(l)`` and
+``disparity = exp(-l)``. Every loss here is per image over valid pixels and returns ``[B]``;
+:func:`reduce_batch` turns that into the scalar to back-propagate.
+
+Input conventions shared by every loss in :mod:`gp2.losses`:
+
+- maps are ``[B,1,H,W]``, ``mask`` is bool of the same shape (True = valid);
+- invalid pixels may hold anything (0, negative, inf, NaN): they are replaced with
+  ``torch.where`` before any arithmetic, so they change neither the value nor the gradient;
+- a depth target additionally counts as invalid where it is not finite or ``<= 0``; a
+  disparity target where it is not finite;
+- an image with fewer than ``min_valid`` valid pixels gives exactly 0 with zero gradient;
+- the arithmetic runs in float32 with autocast disabled, whatever the caller's precision.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import NamedTuple, TypeVar
+
+import torch
+from torch import Tensor
+
+from gp2.geometry import check_map_and_mask, masked_mean, masked_median, masked_std, num_valid
+
+F = TypeVar("F", bound=Callable[..., Tensor])
+
+
+class Prepared(NamedTuple):
+    """Sanitised float32 inputs: invalid pixels hold neutral values, never NaN/inf."""
+
+    log_depth: Tensor  # [B,1,H,W], 0 at invalid pixels
+    target: Tensor  # [B,1,H,W], 1 at invalid pixels
+    valid: Tensor  # [B,1,H,W] bool, False everywhere in images below min_valid
+    enough: Tensor  # [B] bool, image has >= min_valid valid pixels
+
+
+def float32_no_autocast(fn: F) -> F:
+    """Run ``fn`` with autocast off; the loss casts its own inputs to float32."""
+
+    @functools.wraps(fn)
+    def wrapper(log_depth: Tensor, *args, **kwargs):
+        device_type = log_depth.device.type if isinstance(log_depth, Tensor) else "cpu"
+        with torch.autocast(device_type=device_type, enabled=False):
+            return fn(log_depth, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def check_is_uts(is_uts: Tensor, batch: int) -> Tensor:
+    """Validate the per-row supervision flag: a bool tensor ``[B]``."""
+    if not isinstance(is_uts, Tensor) or is_uts.dtype != torch.bool:
+        got = is_uts.dtype if isinstance(is_uts, Tensor) else type(is_uts).__name__
+        raise ValueError(f"is_uts must be a bool tensor of shape [B], got {got}")
+    if is_uts.shape != (batch,):
+        shape = tuple(is_uts.shape)
+        raise ValueError(f"is_uts must have shape [{batch}] (one flag per image), got {shape}")
+    return is_uts
+
+
+def check_inputs(
+    log_depth: Tensor, target: Tensor, mask: Tensor, target_name: str, pred_name: str = "log_depth"
+) -> None:
+    """``ValueError`` naming the argument unless all three are ``[B,1,H,W]`` of one shape."""
+    if not isinstance(log_depth, Tensor):
+        raise ValueError(f"{pred_name} must be a tensor [B,1,H,W], got {type(log_depth).__name__}")
+    if not isinstance(mask, Tensor):
+        raise ValueError(f"mask must be a bool tensor [B,1,H,W], got {type(mask).__name__}")
+    check_map_and_mask(log_depth, mask, pred_name)
+    if not isinstance(target, Tensor) or target.shape != log_depth.shape:
+        shape = tuple(target.shape) if isinstance(target, Tensor) else type(target).__name__
+        raise ValueError(
+            f"{target_name} shape {shape} does not match {pred_name} {tuple(log_depth.shape)}"
+        )
+
+
+def prepare(
+    log_depth: Tensor,
+    target: Tensor,
+    mask: Tensor,
+    positive_target: Tensor | bool,
+    min_valid: int,
+    target_name: str = "target",
+    pred_name: str = "log_depth",
+) -> Prepared:
+    """Validate, cast to float32 and sanitise the inputs of a loss.
+
+    Args:
+        log_depth: predicted log-depth ``[B,1,H,W]``.
+        target: ground truth ``[B,1,H,W]`` (depth or disparity, see ``positive_target``).
+        mask: bool ``[B,1,H,W]``, True = valid.
+        positive_target: bool, or bool ``[B]`` per image: the target must be ``> 0`` (depth).
+        min_valid: images with fewer valid pixels are switched off entirely.
+        target_name, pred_name: names of the arguments in error messages.
+    """
+    check_inputs(log_depth, target, mask, target_name, pred_name)
+    log_depth, target = log_depth.float(), target.float()
+    valid = mask & torch.isfinite(target)
+    positive = torch.as_tensor(positive_target, device=target.device).view(-1, 1, 1, 1)
+    valid = valid & (~positive | (target > 0))
+    enough = num_valid(valid) >= min_valid
+    valid = valid & enough.view(-1, 1, 1, 1)
+    log_depth = torch.where(valid, log_depth, 0.0)
+    target = torch.where(valid, target, 1.0)
+    return Prepared(log_depth, target, valid, enough)
+
+
+def zero_unless(enough: Tensor, per_image: Tensor) -> Tensor:
+    """``per_image`` where the image has enough valid pixels, exactly 0 elsewhere."""
+    return torch.where(enough, per_image, 0.0)
+
+
+def normalise_mean_std(x: Tensor, valid: Tensor, eps: float) -> Tensor:
+    """``(x - mean) / std`` per image over valid pixels (std floored by ``eps``)."""
+    mean = masked_mean(x, valid).view(-1, 1, 1, 1)
+    std = masked_std(x, valid, eps).view(-1, 1, 1, 1)
+    return (x - mean) / std
+
+
+# --- terms on prepared inputs (shared by the public losses and the registry wrappers) ---------
+
+
+def uts_term(p: Prepared) -> Tensor:
+    """L_UTS on prepared inputs whose target is depth, ``[B]``."""
+    residual = p.log_depth - torch.log(p.target)
+    median = masked_median(residual, p.valid).view(-1, 1, 1, 1)
+    return zero_unless(p.enough, masked_mean((residual - median).abs(), p.valid))
+
+
+def utss_term(log_depth: Tensor, disparity: Tensor, valid: Tensor, enough: Tensor, eps: float):
+    """L_UTSS on sanitised float32 maps whose target is disparity, ``[B]``."""
+    pred_hat = normalise_mean_std(torch.exp(-log_depth), valid, eps)
+    target_hat = normalise_mean_std(disparity, valid, eps)
+    return zero_unless(enough, masked_mean((pred_hat - target_hat).abs(), valid))
+
+
+def disparity_target(p: Prepared, is_uts: Tensor | bool) -> Tensor:
+    """The target in disparity space: ``1/depth`` on UTS rows, the target itself elsewhere."""
+    rows = torch.as_tensor(is_uts, device=p.target.device).view(-1, 1, 1, 1)
+    return torch.where(rows, 1.0 / p.target, p.target)
+
+
+# --- public losses ------------------------------------------------------------------------------
+
+
+@float32_no_autocast
+def uts_loss(log_depth: Tensor, depth: Tensor, mask: Tensor, min_valid: int = 10) -> Tensor:
+    """L_UTS, the scale-invariant log-space L1 of GP² (depth known up to scale).
+
+    ``r = log_depth - log(depth)``; per image ``mean |r - median(r)|`` over valid pixels.
+    Invariant to ``depth -> s * depth`` (s > 0) and ``log_depth -> log_depth + c``.
+
+    Args:
+        log_depth: predicted natural-log depth ``[B,1,H,W]`` (any dtype; computed in float32).
+        depth: target depth ``[B,1,H,W]``, any positive scale/unit; ``<= 0`` counts as invalid.
+        mask: bool ``[B,1,H,W]``, True = valid.
+        min_valid: images with fewer valid pixels give exactly 0.
+
+    Returns:
+        Per-image loss ``[B]`` (float32, in log-depth units).
+    """
+    return uts_term(prepare(log_depth, depth, mask, True, min_valid, "depth"))
+
+
+@float32_no_autocast
+def utss_loss(
+    log_depth: Tensor, disparity: Tensor, mask: Tensor, min_valid: int = 10, eps: float = 1e-6
+) -> Tensor:
+    """L_UTSS, the shift-and-scale-invariant disparity L1 of GP² (disparity up to a, b).
+
+    ``D = exp(-log_depth)``; prediction and target are normalised separately per image to zero
+    mean and unit std over valid pixels (std floored by ``eps``), then mean L1. Invariant to
+    ``disparity -> a * disparity + b`` (a > 0) and ``log_depth -> log_depth + c``.
+
+    Args:
+        log_depth: predicted natural-log depth ``[B,1,H,W]``.
+        disparity: target disparity ``[B,1,H,W]``, any positive scale, any shift.
+        mask: bool ``[B,1,H,W]``, True = valid.
+        min_valid: images with fewer valid pixels give exactly 0.
+        eps: floor of the std, so a constant target gives a finite loss.
+
+    Returns:
+        Per-image loss ``[B]`` (float32, in normalised-disparity units).
+    """
+    p = prepare(log_depth, disparity, mask, False, min_valid, "disparity")
+    return utss_term(p.log_depth, p.target, p.valid, p.enough, eps)
+
+
+def gp2_terms(
+    log_depth: Tensor,
+    target: Tensor,
+    mask: Tensor,
+    is_uts: Tensor,
+    min_valid: int,
+    eps: float,
+    names: tuple[str, ...] = ("uts", "utss"),
+) -> dict[str, Tensor]:
+    """The GP² terms per image, ``{"uts": 1[UTS]*L_UTS, "utss": L_UTSS}`` (those in ``names``)."""
+    is_uts = check_is_uts(is_uts, log_depth.shape[0]).to(log_depth.device)
+    p = prepare(log_depth, target, mask, is_uts, min_valid)
+    out = {}
+    if "uts" in names:
+        out["uts"] = _masked_uts_rows(p, is_uts)
+    if "utss" in names:
+        disparity = disparity_target(p, is_uts)
+        out["utss"] = utss_term(p.log_depth, disparity, p.valid, p.enough, eps)
+    return out
+
+
+def _masked_uts_rows(p: Prepared, is_uts: Tensor) -> Tensor:
+    # Restrict L_UTS to the UTS rows *before* taking logs: a disparity row may hold values <= 0,
+    # and a NaN computed there would poison the gradient even behind a torch.where.
+    rows = is_uts.view(-1, 1, 1, 1)
+    uts_valid = p.valid & rows
+    uts_p = Prepared(p.log_depth, torch.where(uts_valid, p.target, 1.0), uts_valid, p.enough)
+    return torch.where(is_uts, uts_term(uts_p), 0.0)
+
+
+@float32_no_autocast
+def gp2_loss(
+    log_depth: Tensor,
+    target: Tensor,
+    mask: Tensor,
+    is_uts: Tensor,
+    min_valid: int = 10,
+    eps: float = 1e-6,
+) -> Tensor:
+    """L_mixture of GP²: ``1[UTS] * L_UTS + L_UTSS``, with L_UTSS applied to every image.
+
+    The UTS term ties the disparity shift that L_UTSS leaves free, which is what makes the
+    prediction geometry-preserving.
+
+    Args:
+        log_depth: predicted natural-log depth ``[B,1,H,W]``.
+        target: ``[B,1,H,W]``; depth (up to scale) on rows where ``is_uts``, disparity (up to
+            scale and shift) elsewhere. L_UTSS uses ``1/depth`` on the UTS rows.
+        mask: bool ``[B,1,H,W]``, True = valid.
+        is_uts: bool ``[B]``, True for UTS or metric supervision.
+        min_valid: images with fewer valid pixels give exactly 0.
+        eps: std floor of the L_UTSS normalisation.
+
+    Returns:
+        Per-image loss ``[B]`` (float32).
+    """
+    terms = gp2_terms(log_depth, target, mask, is_uts, min_valid, eps)
+    return terms["uts"] + terms["utss"]
+
+
+@float32_no_autocast
+def reduce_batch(per_image: Tensor, mask: Tensor, min_valid: int = 10) -> Tensor:
+    """Mean of a per-image loss ``[B]`` over images with at least ``min_valid`` valid pixels.
+
+    Returns a float32 scalar; 0 (connected to the graph, never NaN) when no image qualifies.
+    """
+    if per_image.ndim != 1:
+        raise ValueError(f"per_image must have shape [B], got {tuple(per_image.shape)}")
+    if mask.dtype != torch.bool or mask.ndim != 4 or mask.shape[0] != per_image.shape[0]:
+        raise ValueError(
+            f"mask must be a bool [B,1,H,W] with B={per_image.shape[0]}, "
+            f"got {mask.dtype} {tuple(mask.shape)}"
+        )
+    counted = num_valid(mask) >= min_valid
+    total = torch.where(counted, per_image.float(), 0.0).sum()
+    return total / counted.sum().clamp(min=1)
