@@ -1,0 +1,167 @@
+"""Results on disk and as tables: per-sample CSV, summary JSON, the paper's Markdown layout,
+and depth colormaps for side-by-side pictures. Every file is written atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gp2.evaluation.protocols import PROTOCOLS
+
+# The paper's Table 1 columns, in its order; other benchmarks follow, by name.
+PAPER_DATASETS = ("tum", "nyu", "sintel", "eth3d", "ibims1")
+
+
+def _atomic_write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """``data`` as indented JSON (NaN-free: missing values are ``null``)."""
+    return _atomic_write_text(Path(path), json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
+    """Per-sample rows as CSV, columns in the order of the first row."""
+    buffer = io.StringIO()
+    columns = list(rows[0]) if rows else ["id"]
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return _atomic_write_text(Path(path), buffer.getvalue())
+
+
+def read_summary(path: str | Path) -> dict[str, Any]:
+    """A ``summary.json`` written by scripts/eval.py (``path`` may be its folder)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "summary.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no summary at {path}; expected the OUT folder of scripts/eval.py")
+    return json.loads(path.read_text())
+
+
+def headline_value(result: Mapping[str, Any], dataset: str, alignment: str) -> float | None:
+    """The protocol's headline metric of one dataset's result under ``alignment``
+    (``"default"``: the alignment the model's output space picks)."""
+    if alignment == "default":
+        alignment = result.get("default_alignment", "uts")
+    headline = result.get("headline") or PROTOCOLS[dataset].headline
+    return result.get(alignment, {}).get(headline)
+
+
+def average_ranks(table: list[list[float | None]]) -> list[float | None]:
+    """Mean rank per row over the columns (1 = lowest value; ties share the mean rank).
+    A row missing a value is not ranked in that column; a row with no values gets ``None``."""
+    ranks: list[list[float]] = [[] for _ in table]
+    for column in range(len(table[0]) if table else 0):
+        present = [(row[column], i) for i, row in enumerate(table) if row[column] is not None]
+        for value, i in present:
+            below = sum(1 for v, _ in present if v < value)
+            ties = sum(1 for v, _ in present if v == value)
+            ranks[i].append(below + (ties + 1) / 2)
+    return [sum(r) / len(r) if r else None for r in ranks]
+
+
+def _dataset_order(names: set[str]) -> list[str]:
+    return [d for d in PAPER_DATASETS if d in names] + sorted(names - set(PAPER_DATASETS))
+
+
+def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
+    """One row per method (``results``: method -> summary.json content), the paper's columns
+    (TUM δ, NYU δ, Sintel rel, ETH3D rel, iBims rel, then others) and the average rank."""
+    datasets = _dataset_order({d for summary in results.values() for d in summary})
+    values = [
+        [headline_value(s[d], d, alignment) if d in s else None for d in datasets]
+        for s in results.values()
+    ]
+    ranks = average_ranks(values)
+    header = ["method"] + [_column_title(d, results) for d in datasets] + ["rank"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, row, rank in zip(results, values, ranks):
+        cells = [_fmt(v) for v in row] + ([f"{rank:.2f}"] if rank is not None else ["–"])
+        lines.append("| " + " | ".join([name, *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _column_title(dataset: str, results: Mapping[str, Mapping[str, Any]]) -> str:
+    headline = (
+        next((s[dataset].get("headline") for s in results.values() if dataset in s), None)
+        or PROTOCOLS.get(dataset, PROTOCOLS["synthetic"]).headline
+    )
+    symbol = {"delta1_err": "δ>1.25", "rel": "rel", "point_rmse": "pt-RMSE"}.get(headline, headline)
+    return f"{dataset} {symbol}"
+
+
+def _fmt(value: float | None) -> str:
+    return "–" if value is None or math.isnan(value) else f"{value:.3f}"
+
+
+def colorize_depth(
+    depth: np.ndarray,
+    mask: np.ndarray | None = None,
+    vmin: float | None = None,
+    vmax: float | None = None,
+) -> np.ndarray:
+    """Depth ``[H,W]`` -> BGR uint8 ``[H,W,3]`` (near = bright, far = dark, as inverse depth;
+    invalid pixels black). ``vmin/vmax`` default to the 2nd/98th percentile of valid depths."""
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = (
+        np.isfinite(depth) & (depth > 0) if mask is None else np.asarray(mask, bool) & (depth > 0)
+    )
+    if not valid.any():
+        return np.zeros((*depth.shape, 3), np.uint8)
+    lo = vmin if vmin is not None else float(np.percentile(depth[valid], 2))
+    hi = vmax if vmax is not None else float(np.percentile(depth[valid], 98))
+    hi = max(hi, lo * (1 + 1e-6))
+    inverse = 1.0 / np.clip(np.where(valid, depth, hi), lo, hi)
+    scaled = (inverse - 1.0 / hi) / (1.0 / lo - 1.0 / hi)
+    image = cv2.applyColorMap((255 * np.clip(scaled, 0, 1)).astype(np.uint8), cv2.COLORMAP_INFERNO)
+    image[~valid] = 0
+    return image
+
+
+def colorize_error(error: np.ndarray, mask: np.ndarray, vmax: float = 0.5) -> np.ndarray:
+    """A non-negative error map (e.g. ``|d - d*| / d*``) -> BGR uint8, 0 dark to ``vmax`` bright."""
+    scaled = np.clip(np.nan_to_num(np.asarray(error, np.float64)) / vmax, 0, 1)
+    image = cv2.applyColorMap((255 * scaled).astype(np.uint8), cv2.COLORMAP_MAGMA)
+    image[~np.asarray(mask, bool)] = 0
+    return image
+
+
+def side_by_side(panels: list[np.ndarray], gap: int = 4) -> np.ndarray:
+    """BGR uint8 panels of one height joined left to right with a white gap."""
+    height = panels[0].shape[0]
+    spacer = np.full((height, gap, 3), 255, np.uint8)
+    parts: list[np.ndarray] = []
+    for panel in panels:
+        if panel.shape[0] != height:
+            raise ValueError(f"panels must share a height, got {panel.shape[0]} and {height}")
+        parts += [panel, spacer]
+    return np.concatenate(parts[:-1], axis=1)
+
+
+def write_png(path: str | Path, image_bgr: np.ndarray) -> Path:
+    """A BGR uint8 image as PNG (atomic)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, data = cv2.imencode(".png", image_bgr)
+    if not ok:
+        raise ValueError(f"cannot encode {path} as PNG")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data.tobytes())
+    os.replace(tmp, path)
+    return path
