@@ -1,0 +1,150 @@
+"""Holopix50k (training, UTSS): phone stereo pairs, disparity computed once and cached.
+
+Layout (reference/dataset_formats.md §5)::
+
+    <root>/Holopix50k/{train,val,test}/left/<id>_left.jpg    (or <root>/{train,...}/...)
+    <root>/Holopix50k/{train,val,test}/right/<id>_right.jpg
+
+There is no ground truth: the left-view disparity (pixels, larger = nearer, up to the unknown
+baseline and convergence, hence UTSS) comes from ``gp2.data.stereo.disparity_from_stereo``
+with a left-right consistency check, and is cached as ``<cache_dir>/<split>/<id>.<key>.npz``
+(``disparity`` float32, ``valid`` bool; ``key`` hashes the stereo parameters, so changing them
+never reuses a stale cache). ``cache_dir`` defaults to ``$GP2_CACHE_DIR/holopix50k`` or else
+``<root>/gp2_disparity_cache``. ``scan`` (i.e. make_manifest.py) computes every pair once, with
+a progress bar, and keeps only the pairs the paper keeps: more than 80 % valid pixels and a
+valid disparity range (max - min) above 8 px. Ids start with '-' (Firebase push ids).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from tqdm import tqdm
+
+from gp2.data.adapters.megadepth import reading
+from gp2.data.adapters.redweb import find_subdir
+from gp2.data.base import DepthDataset
+from gp2.data.io import SampleReadError, read_image_rgb
+from gp2.registry import DATASETS
+
+MIN_VALID_FRACTION = 0.8
+MIN_DISPARITY_RANGE_PX = 8.0
+SPLITS = ("train", "val", "test")
+
+
+def default_cache_dir(root: Path) -> Path:
+    """``$GP2_CACHE_DIR/holopix50k`` if set, else a folder next to the dataset."""
+    if os.environ.get("GP2_CACHE_DIR"):
+        return Path(os.environ["GP2_CACHE_DIR"]) / "holopix50k"
+    return Path(root) / "gp2_disparity_cache"
+
+
+def params_key(params: dict[str, Any]) -> str:
+    """A short stable hash of the stereo parameters (part of every cache file name)."""
+    return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def keeps_pair(disparity: np.ndarray, valid: np.ndarray) -> bool:
+    """The paper's filter: > 80 % valid pixels and a valid disparity range > 8 px."""
+    if valid.mean() <= MIN_VALID_FRACTION:
+        return False
+    values = disparity[valid]
+    return bool(values.max() - values.min() > MIN_DISPARITY_RANGE_PX)
+
+
+def pair_id(left_relative: str) -> str:
+    """``.../left/<id>_left.jpg`` -> ``<id>``."""
+    return Path(left_relative).name[: -len("_left.jpg")]
+
+
+def cached_disparity(
+    left: Path, right: Path, cache_file: Path, params: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Disparity float32 [H,W] (px) and valid bool [H,W] of the left view, computed once."""
+    if cache_file.is_file():
+        with reading(cache_file), np.load(cache_file) as cached:
+            return cached["disparity"].astype(np.float32), cached["valid"].astype(bool)
+    from gp2.data.stereo import disparity_from_stereo  # heavy; only when computing
+
+    left_rgb, right_rgb = read_image_rgb(left), read_image_rgb(right)
+    if left_rgb.shape != right_rgb.shape:
+        raise SampleReadError(right, f"right view {right_rgb.shape} != left {left_rgb.shape}")
+    disparity, valid = disparity_from_stereo(left_rgb, right_rgb, **params)
+    disparity, valid = np.asarray(disparity, np.float32), np.asarray(valid, bool)
+    valid &= np.isfinite(disparity)
+    cache_file.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache_file.with_name(cache_file.name + ".tmp.npz")
+    np.savez_compressed(tmp, disparity=disparity, valid=valid)
+    os.replace(tmp, cache_file)
+    return disparity, valid
+
+
+@DATASETS.register("holopix50k")
+class Holopix50k(DepthDataset):
+    """Holopix50k left views; target = cached stereo disparity up to scale and shift."""
+
+    name = "holopix50k"
+    supervision = "utss"
+    target_kind = "disparity"
+    columns = ("left", "right")
+    expected_counts = {"train": 41954, "val": 4943, "test": 2471}
+    stereo_params: ClassVar[dict[str, Any]] = {}  # disparity_from_stereo's defaults
+
+    def __init__(
+        self,
+        *args: Any,
+        cache_dir: str | Path | None = None,
+        stereo_params: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.cache_dir = Path(cache_dir) if cache_dir else default_cache_dir(self.root or ".")
+        self.params = dict(self.stereo_params if stereo_params is None else stereo_params)
+
+    def cache_file(self, row: dict[str, str]) -> Path:
+        """Where the disparity of ``row`` is (or will be) cached."""
+        return cache_path(self.cache_dir, self.split, row["left"], self.params)
+
+    def read(self, row: dict[str, str]) -> dict[str, Any]:
+        left, right = self.path(row, "left"), self.path(row, "right")
+        disparity, valid = cached_disparity(left, right, self.cache_file(row), self.params)
+        image = read_image_rgb(left)
+        if disparity.shape != image.shape[:2]:
+            raise SampleReadError(self.cache_file(row), f"stale cache: {disparity.shape}")
+        return {"image": image, "target": disparity, "mask": valid}
+
+    def sample_id(self, row: dict[str, str]) -> str:
+        return f"{self.split}__{pair_id(row['left'])}"
+
+    @classmethod
+    def scan(cls, root: Path, split: str) -> list[dict[str, str]]:
+        if split not in SPLITS:
+            raise ValueError(f"holopix50k splits are {SPLITS}, got {split!r}")
+        root = Path(root)
+        lefts = sorted(find_subdir(root, f"{split}/left", "Holopix50k").glob("*_left.jpg"))
+        cache_dir, rows, dropped = default_cache_dir(root), [], 0
+        for left in tqdm(lefts, desc=f"holopix50k/{split}: stereo disparity", leave=False):
+            right = left.parent.parent / "right" / f"{pair_id(left.name)}_right.jpg"
+            if not right.is_file():
+                continue
+            rel = {
+                "left": left.relative_to(root).as_posix(),
+                "right": right.relative_to(root).as_posix(),
+            }
+            cache_file = cache_path(cache_dir, split, rel["left"], cls.stereo_params)
+            if keeps_pair(*cached_disparity(left, right, cache_file, cls.stereo_params)):
+                rows.append(rel)
+            else:
+                dropped += 1
+        print(f"holopix50k/{split}: kept {len(rows)} pairs, filtered out {dropped}")
+        return rows
+
+
+def cache_path(cache_dir: Path, split: str, left_relative: str, params: dict[str, Any]) -> Path:
+    """``<cache_dir>/<split>/<id>.<params key>.npz``."""
+    return Path(cache_dir) / split / f"{pair_id(left_relative)}.{params_key(params)}.npz"
