@@ -177,6 +177,8 @@ class EvalConfig:
     """``<uts|utss>.<metric>`` averaged over the sets; lower is better."""
     batch_size: int = 1
     """Evaluation batch size."""
+    short_side: int = 384
+    """Network input: the image's shorter side is resized to this (multiple of 32)."""
 
 
 @_section

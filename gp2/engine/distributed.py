@@ -72,14 +72,19 @@ def per_rank_batch_size(batch_size: int, world_size: int) -> int:
 
 
 def reduce_mean(values: dict[str, float], device: torch.device) -> dict[str, float]:
-    """Average scalar ``values`` over ranks (identity in one process); same keys on every rank."""
-    if not (dist.is_available() and dist.is_initialized()) or not values:
+    """Average scalar ``values`` over the ranks that have each key (identity in one process).
+
+    Ranks may hold different keys (e.g. per-dataset losses); every rank gets the union.
+    """
+    if not (dist.is_available() and dist.is_initialized()):
         return dict(values)
-    keys = sorted(values)
-    packed = torch.tensor([float(values[k]) for k in keys], dtype=torch.float64, device=device)
+    keys = sorted({k for keys in all_gather_objects(sorted(values)) for k in keys})
+    sums = torch.tensor([float(values.get(k, 0.0)) for k in keys], dtype=torch.float64)
+    counts = torch.tensor([1.0 if k in values else 0.0 for k in keys], dtype=torch.float64)
+    packed = torch.stack([sums, counts]).to(device)
     dist.all_reduce(packed)
-    packed /= dist.get_world_size()
-    return dict(zip(keys, packed.tolist()))
+    means = (packed[0] / packed[1].clamp(min=1)).tolist()
+    return dict(zip(keys, means))
 
 
 def all_true(flag: bool, device: torch.device) -> bool:

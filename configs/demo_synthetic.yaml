@@ -1,0 +1,34 @@
+# The embedded default: GP² on procedural synthetic scenes (no download), sized for a laptop CPU.
+# Training data: each scene is served as UTS (depth x unknown scale, ~20 %) or UTSS (disparity
+# a/d + b with unknown a, b, ~80 %). After training, a UTSS-only model is trained the same way
+# (only the loss changes) and both are scored scale-only on held-out test scenes: the gap is
+# the geometry that the 20 % UTS part teaches.
+#   python scripts/train.py --config demo_synthetic
+_base_: [base/default.yaml, base/lrn_recipe.yaml]
+model:
+  name: small_lrn
+data:
+  roots: {synthetic: null}        # rendered procedurally, nothing on disk
+  train:
+    - name: synthetic
+      options: {num: 4000, size: [128, 128], seed: 0, uts_ratio: 0.2}
+  crop_size: [128, 128]
+  num_workers: 0
+  transform: {scale_jitter: [1.0, 1.0]}
+train:
+  max_steps: 300
+  batch_size: 12
+  run_dir: runs/demo_synthetic
+  log_every: 10
+  image_every: 100
+  save_every: 100
+  keep_last: 1
+eval:
+  short_side: 128
+  sets:
+    - name: synthetic
+      split: test
+      protocol: synthetic
+      options: {num: 100, size: [128, 128], seed: 0}
+demo:
+  compare: [utss_only]

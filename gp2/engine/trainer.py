@@ -1,0 +1,583 @@
+"""The training loop: ``Trainer(cfg).fit()`` (DESIGN.md §7).
+
+``__init__`` builds everything from the config (model, loss, optimizer, schedule, precision,
+data, checkpoints) and resumes; ``fit`` loops ``while step < max_steps`` with named periodic
+actions (log, images, validate, save); ``train_step`` does one optimizer step. The same code runs
+in one CPU process and under ``torchrun`` (each rank draws its own shard of the mixture).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import signal
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from gp2.config import Config, OptimConfig, resolve_root, save_config, to_dict, with_overrides
+from gp2.engine import distributed
+from gp2.engine.checkpoint import (
+    CheckpointManager,
+    capture_rng_state,
+    load_checkpoint,
+    restore_rng_state,
+)
+from gp2.engine.precision import Precision
+
+# A dataset's skipped share is only judged once this many reads were attempted from it.
+MIN_READS_FOR_SKIP_CHECK = 50
+
+
+@dataclasses.dataclass
+class TrainState:
+    """The loop's own counters (the rest of the state lives in the modules it drives)."""
+
+    step: int = 0
+    num_nonfinite: int = 0
+    consecutive_nonfinite: int = 0
+    best_metric: float = math.inf
+    num_read: dict[str, int] = dataclasses.field(default_factory=dict)
+    num_skipped: dict[str, int] = dataclasses.field(default_factory=dict)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(self).items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for key, value in state.items():
+            setattr(self, key, dict(value) if isinstance(value, dict) else value)
+
+
+class LrFactor:
+    """Learning-rate multiplier of step ``t``: linear warm-up, then constant/cosine/multistep."""
+
+    def __init__(self, cfg: OptimConfig, max_steps: int) -> None:
+        self.scheduler = cfg.scheduler
+        self.warmup_steps = cfg.warmup_steps
+        self.warmup_start = cfg.warmup_start
+        self.milestones = tuple(cfg.milestones)
+        self.decay = cfg.decay
+        self.min_lr_ratio = cfg.min_lr_ratio
+        self.max_steps = max_steps
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup_steps:
+            return self.warmup_start + (1 - self.warmup_start) * step / self.warmup_steps
+        if self.scheduler == "multistep":
+            return self.decay ** sum(step >= m for m in self.milestones)
+        if self.scheduler == "cosine":
+            span = max(1, self.max_steps - self.warmup_steps)
+            progress = min(1.0, (step - self.warmup_steps) / span)
+            cosine = 0.5 * (1 + math.cos(math.pi * progress))
+            return self.min_lr_ratio + (1 - self.min_lr_ratio) * cosine
+        return 1.0
+
+
+def build_optimizer(model: torch.nn.Module, cfg: OptimConfig) -> torch.optim.Optimizer:
+    """timm's optimizer factory (``lookahead_radam`` = RAdam wrapped in Lookahead k=6, a=0.5)."""
+    from timm.optim import create_optimizer_v2
+
+    return create_optimizer_v2(
+        model, opt=cfg.name, lr=cfg.lr, weight_decay=cfg.weight_decay, momentum=cfg.momentum
+    )
+
+
+class Trainer:
+    """Trains ``cfg.model`` on ``cfg.data`` with ``cfg.loss``; see the module docstring."""
+
+    def __init__(self, cfg: Config) -> None:
+        from gp2.losses import build_loss
+        from gp2.models import build_model
+
+        self.cfg = cfg
+        self.dist = distributed.setup(cfg.train.device)
+        self.device = self.dist.device
+        self.run_dir = Path(cfg.train.run_dir)
+        self.batch_size = distributed.per_rank_batch_size(
+            cfg.train.batch_size, self.dist.world_size
+        )
+        _seed_everything(cfg.train.seed)  # same init on every rank
+        self.model = build_model(
+            cfg.model.name, pretrained=cfg.model.pretrained, **cfg.model.options
+        )
+        self.model.to(self.device)
+        if cfg.model.channels_last:
+            self.model.to(memory_format=torch.channels_last)
+        self.loss_fn = build_loss(cfg.loss.name, **cfg.loss.options)
+        self.optimizer = build_optimizer(self.model, cfg.optim)
+        self.lr_factor = LrFactor(cfg.optim, cfg.train.max_steps)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_factor)
+        self.precision = Precision(cfg.train.precision, self.device.type)
+        self.loader = self._build_loader()
+        self.state = TrainState()
+        self.checkpoints = CheckpointManager(self.run_dir, cfg.train.keep_last)
+        _seed_everything(cfg.train.seed + self.dist.rank)
+        self._resume()
+        self.ddp_model = self._wrap_ddp()
+        self.eval_sets: dict[str, Any] | None = None
+        self.writer = None
+        self.last_metrics: dict[str, Any] = {}
+        self.timings: list[tuple[float, float]] = []  # (data wait s, whole step s) per step
+        self._stop_signal: int | None = None
+        self._window: dict[str, list[float]] = defaultdict(list)
+
+    # --- building --------------------------------------------------------------------------
+
+    def _build_loader(self):
+        from gp2.data import build_dataset
+        from gp2.data.loader import build_train_loader
+        from gp2.data.transforms import build_train_transform
+
+        data = self.cfg.data
+        datasets = [
+            build_dataset(
+                spec.name,
+                resolve_root(data, spec.name),
+                spec.split,
+                on_error=data.on_error,
+                **spec.options,
+            )
+            for spec in data.train
+        ]
+        transform = build_train_transform(
+            crop_size=data.crop_size, hflip=data.hflip, **data.transform
+        )
+        return build_train_loader(
+            datasets,
+            batch_size=self.batch_size,
+            weights=[spec.weight for spec in data.train],
+            transform=transform,
+            num_workers=data.num_workers,
+            seed=self.cfg.train.seed,
+            rank=self.dist.rank,
+            world_size=self.dist.world_size,
+        )
+
+    def _build_eval_sets(self) -> dict[str, Any]:
+        from gp2.data import build_dataset
+
+        sets = {}
+        for spec in self.cfg.eval.sets:
+            root = resolve_root(self.cfg.data, spec.name)
+            sets[f"{spec.name}_{spec.split}"] = build_dataset(
+                spec.name, root, spec.split, **spec.options
+            )
+        return sets
+
+    def _wrap_ddp(self) -> torch.nn.Module:
+        # Wrapped after the checkpoint is loaded, so every rank starts from the same weights.
+        if not self.dist.enabled:
+            return self.model
+        device_ids = [self.device.index] if self.device.type == "cuda" else None
+        return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids)
+
+    # --- the loop --------------------------------------------------------------------------
+
+    def fit(self) -> dict[str, Any]:
+        """Train until ``train.max_steps`` (or a SIGTERM/SIGINT); returns a summary dict."""
+        cfg = self.cfg.train
+        if self.dist.is_main:
+            save_config(self.cfg, self.run_dir / "config.yaml")
+            self.writer = _summary_writer(self.run_dir)
+        iterator = iter(self.loader)
+        bar = tqdm(
+            total=cfg.max_steps,
+            initial=self.state.step,
+            desc=f"train {self.run_dir.name}",
+            disable=not (cfg.progress and self.dist.is_main),
+            dynamic_ncols=True,
+        )
+        with self._catch_signals(), bar:
+            while self.state.step < cfg.max_steps:
+                start = time.perf_counter()
+                batch = next(iterator)
+                data_wait = time.perf_counter() - start
+                result = self.train_step(batch)
+                self.state.step += 1
+                self.timings.append((data_wait, time.perf_counter() - start))
+                self._account(batch, result)
+                self._periodic(batch, result, bar)
+                if distributed.any_true(self._stop_signal is not None, self.device):
+                    return self._interrupted()
+        if self.cfg.eval.sets and not self._should(self.cfg.eval.every):
+            self.validate()  # the last step's model is always evaluated
+        self.save(periodic=False)
+        return self._summary(interrupted=False)
+
+    def train_step(self, batch: dict[str, Any]) -> dict[str, Any] | None:
+        """One optimizer step on ``batch``; None when it was skipped (non-finite loss/gradient)."""
+        from gp2.losses import reduce_batch
+
+        image, target, mask, is_uts = self._to_device(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        with self.precision.autocast():
+            log_depth = self.ddp_model(image)
+        # Losses run in fp32: log-depth residuals are small next to the values themselves.
+        per_image, terms = self.loss_fn(log_depth.float(), target, mask, is_uts)
+        min_valid = self.cfg.loss.min_valid
+        loss = reduce_batch(per_image, mask, min_valid=min_valid)
+        if not distributed.all_true(bool(torch.isfinite(loss)), self.device):
+            return self._skip_nonfinite("loss")
+        self.precision.backward(loss)
+        self.precision.unscale_(self.optimizer)
+        grad_norm = self._clip_gradients()
+        if not self.precision.uses_scaler and not math.isfinite(grad_norm):
+            return self._skip_nonfinite("gradient")
+        self.precision.step(self.optimizer)
+        self.scheduler.step()
+        self.state.consecutive_nonfinite = 0
+        values = {"loss/total": float(loss), "grad_norm": grad_norm}
+        for name, per_term in terms.items():
+            values[f"loss/{name}"] = float(
+                reduce_batch(per_term.float(), mask, min_valid=min_valid)
+            )
+        return {"scalars": values, "per_image": per_image.detach(), "log_depth": log_depth.detach()}
+
+    def _to_device(self, batch: dict[str, Any]) -> tuple[torch.Tensor, ...]:
+        image = batch["image"].to(self.device, non_blocking=True)
+        if self.cfg.model.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
+        target = batch["target"].to(self.device, non_blocking=True)
+        mask = batch["mask"].to(self.device, non_blocking=True)
+        is_uts = batch["is_uts"].to(self.device, non_blocking=True)
+        return image, target, mask, is_uts
+
+    def _clip_gradients(self) -> float:
+        params = [p for p in self.model.parameters() if p.grad is not None]
+        max_norm = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else math.inf
+        return float(torch.nn.utils.clip_grad_norm_(params, max_norm))
+
+    def _skip_nonfinite(self, what: str) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scheduler.step()  # the schedule follows the step counter, taken or not
+        self.state.num_nonfinite += 1
+        self.state.consecutive_nonfinite += 1
+        limit = self.cfg.train.max_consecutive_nonfinite
+        if self.state.consecutive_nonfinite >= limit:
+            raise RuntimeError(
+                f"{limit} consecutive steps with a non-finite {what} (step {self.state.step + 1}, "
+                f"{self.state.num_nonfinite} in all): lower optim.lr, set optim.grad_clip, "
+                f"use train.precision=fp32, or check the data; last good checkpoint: "
+                f"{self.checkpoints.last}"
+            )
+        return None
+
+    def _should(self, every: int) -> bool:
+        return every > 0 and self.state.step % every == 0
+
+    def _periodic(self, batch: dict[str, Any], result: dict[str, Any] | None, bar: tqdm) -> None:
+        cfg = self.cfg.train
+        bar.update(1)
+        if self._should(cfg.log_every) or self.state.step == cfg.max_steps:
+            self._log_scalars(bar)
+        if result is not None and self._should(cfg.image_every) and self.writer is not None:
+            self._log_images(batch, result["log_depth"])
+        if self.cfg.eval.sets and self._should(self.cfg.eval.every):
+            self.validate()
+        if self._should(cfg.save_every) and self.state.step < cfg.max_steps:
+            self.save(periodic=True)
+
+    # --- bookkeeping and logs --------------------------------------------------------------
+
+    def _account(self, batch: dict[str, Any], result: dict[str, Any] | None) -> None:
+        names = batch["dataset"]
+        for i, (name, skipped) in enumerate(_skips_per_sample(batch)):
+            sample_reads = 1 if i < len(names) else 0
+            self.state.num_read[name] = self.state.num_read.get(name, 0) + sample_reads + skipped
+            self.state.num_skipped[name] = self.state.num_skipped.get(name, 0) + skipped
+        self._check_skips()
+        if result is None:
+            return
+        for key, value in result["scalars"].items():
+            self._window[key].append(value)
+        for name, value in zip(names, result["per_image"].tolist()):
+            if math.isfinite(value):
+                self._window[f"loss_by_dataset/{name}"].append(value)
+
+    def _check_skips(self) -> None:
+        limit = self.cfg.data.max_skip_fraction
+        for name, num_read in self.state.num_read.items():
+            skipped = self.state.num_skipped.get(name, 0)
+            if num_read >= MIN_READS_FOR_SKIP_CHECK and skipped > limit * num_read:
+                raise RuntimeError(
+                    f"dataset {name!r}: {skipped} of {num_read} samples ({skipped / num_read:.1%}) "
+                    f"could not be read, above data.max_skip_fraction={limit}; fix or re-download "
+                    f"the files named in the log, re-run make_manifest.py, or raise the limit"
+                )
+
+    def _log_scalars(self, bar: tqdm) -> None:
+        window = {k: sum(v) / len(v) for k, v in self._window.items() if v}
+        recent = self.timings[-max(1, self.cfg.train.log_every) :]
+        step_s = sum(t for _, t in recent)
+        window["throughput/samples_per_s"] = (
+            self.cfg.train.batch_size * len(recent) / max(step_s, 1e-9)
+        )
+        window["throughput/data_wait_share"] = sum(d for d, _ in recent) / max(step_s, 1e-9)
+        window["lr"] = self.optimizer.param_groups[0]["lr"]
+        window["data/skipped_samples"] = float(sum(self.state.num_skipped.values()))
+        window["train/nonfinite_steps"] = float(self.state.num_nonfinite)
+        window = distributed.reduce_mean(window, self.device)
+        self._window.clear()
+        if self.writer is not None:
+            for key, value in window.items():
+                self.writer.add_scalar(key, value, self.state.step)
+        if "loss/total" in window:
+            bar.set_postfix(
+                loss=f"{window['loss/total']:.4f}", sps=f"{window['throughput/samples_per_s']:.1f}"
+            )
+
+    def _log_images(self, batch: dict[str, Any], log_depth: torch.Tensor, num: int = 4) -> None:
+        rows = []
+        for i in range(min(num, log_depth.shape[0])):
+            rgb = (batch["image"][i].permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)
+            mask = batch["mask"][i, 0].numpy()
+            target = batch["target"][i, 0].numpy()
+            target_disparity = (
+                target if batch["target_kind"][i] == "disparity" else 1 / np.maximum(target, 1e-8)
+            )
+            pred_disparity = torch.exp(-log_depth[i, 0].float()).cpu().numpy()
+            rows.append(
+                np.concatenate(
+                    [rgb, _colormap(target_disparity, mask), _colormap(pred_disparity, None)], 1
+                )
+            )
+        self.writer.add_image(
+            "train/rgb_target_prediction",
+            np.concatenate(rows, 0),
+            self.state.step,
+            dataformats="HWC",
+        )
+
+    # --- validation ------------------------------------------------------------------------
+
+    def validate(self) -> dict[str, Any]:
+        """Evaluate on each of ``eval.sets`` (rank 0); keep ``best.pt`` by ``eval.best_metric``."""
+        from gp2.evaluation import evaluate_model
+
+        improved = False
+        if self.dist.is_main:
+            if self.eval_sets is None:
+                self.eval_sets = self._build_eval_sets()
+            results = {}
+            for spec, (name, dataset) in zip(self.cfg.eval.sets, self.eval_sets.items()):
+                results[name] = evaluate_model(
+                    self.model,
+                    dataset,
+                    spec.protocol,
+                    device=str(self.device),
+                    batch_size=self.cfg.eval.batch_size,
+                    progress=False,
+                    max_samples=spec.max_samples,
+                    short_side=self.cfg.eval.short_side,
+                )
+            self.model.train()
+            self.last_metrics = results
+            self._log_eval(results)
+            score = _mean_metric(results, self.cfg.eval.best_metric)
+            improved = score < self.state.best_metric
+            if improved:
+                self.state.best_metric = score
+        distributed.barrier()
+        if distributed.any_true(improved, self.device):
+            self.save(periodic=False)
+            if self.dist.is_main:
+                self.checkpoints.save_best()
+        return self.last_metrics
+
+    def _log_eval(self, results: dict[str, Any]) -> None:
+        for set_name, result in results.items():
+            for section in ("uts", "utss"):
+                for metric, value in result.get(section, {}).items():
+                    if self.writer is not None:
+                        self.writer.add_scalar(
+                            f"eval/{set_name}/{section}/{metric}", value, self.state.step
+                        )
+
+    # --- checkpoints -----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly; a collective call under DDP."""
+        return {
+            "model_config": dict(self.model.config),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.precision.state_dict(),
+            "trainer": self.state.state_dict(),
+            "loader": distributed.all_gather_objects(self.loader.state_dict()),
+            "rng": distributed.all_gather_objects(capture_rng_state()),
+            "world_size": self.dist.world_size,
+            "config": to_dict(self.cfg),
+        }
+
+    def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
+        """Inverse of :meth:`state_dict`, for this rank."""
+        if dict(state["model_config"]) != dict(self.model.config):
+            raise ValueError(
+                f"{source} holds model {state['model_config']} but model.* builds "
+                f"{dict(self.model.config)}; use a new train.run_dir or train.resume=never"
+            )
+        if state["world_size"] != self.dist.world_size:
+            raise ValueError(
+                f"{source} was written by {state['world_size']} ranks, this run has "
+                f"{self.dist.world_size}; resume with the same number of processes"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.precision.load_state_dict(state["scaler"])
+        self.state.load_state_dict(state["trainer"])
+        self.loader.load_state_dict(state["loader"][self.dist.rank])
+        restore_rng_state(state["rng"][self.dist.rank])
+
+    def save(self, periodic: bool) -> Path:
+        """Write ``last.pt`` (rank 0); ``periodic`` also keeps a ``step_*.pt`` copy."""
+        state = self.state_dict()
+        if self.dist.is_main:
+            self.checkpoints.save(state, self.state.step, periodic=periodic)
+        return self.checkpoints.last
+
+    def _resume(self) -> None:
+        resume = self.cfg.train.resume
+        if resume == "never":
+            return
+        path = self.checkpoints.last if resume == "auto" else Path(resume)
+        if resume == "auto" and not path.exists():
+            return
+        # On CPU first: RNG states must stay CPU tensors; load_state_dict moves the rest.
+        self.load_state_dict(load_checkpoint(path, map_location="cpu"), source=str(path))
+
+    # --- signals and summary ---------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _catch_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def request_stop(signum, frame):
+            self._stop_signal = signum
+
+        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            yield
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+    def _interrupted(self) -> dict[str, Any]:
+        path = self.save(periodic=False)
+        if self.dist.is_main:
+            name = signal.Signals(self._stop_signal).name if self._stop_signal else "a signal"
+            print(
+                f"\n{name} at step {self.state.step}: saved {path}; run the same command to resume"
+            )
+        return self._summary(interrupted=True)
+
+    def _summary(self, interrupted: bool) -> dict[str, Any]:
+        if self.writer is not None:
+            self.writer.close()
+        timed = self.timings[1:] or self.timings  # the first step pays for warm-up
+        step_s = sum(t for _, t in timed)
+        return {
+            "run_dir": str(self.run_dir),
+            "step": self.state.step,
+            "interrupted": interrupted,
+            "num_nonfinite": self.state.num_nonfinite,
+            "num_skipped": dict(self.state.num_skipped),
+            "samples_per_s": self.cfg.train.batch_size * len(timed) / max(step_s, 1e-9),
+            "data_wait_share": sum(d for d, _ in timed) / max(step_s, 1e-9),
+            "metrics": self.last_metrics,
+        }
+
+
+# --- experiment: a run plus the comparison runs of demo.compare -------------------------------
+
+
+def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
+    """Train ``cfg`` and every ``demo.compare`` baseline (same everything but the loss, in
+    ``run_dir/<loss>``); returns ``{run label: fit summary}``."""
+    results = {cfg.loss.name: Trainer(cfg).fit()}
+    for loss_name in cfg.demo.compare:
+        if results[cfg.loss.name]["interrupted"]:
+            break
+        baseline = with_overrides(
+            cfg,
+            [
+                f"loss.name={loss_name}",
+                "loss.options={}",
+                f"train.run_dir={Path(cfg.train.run_dir) / loss_name}",
+                "demo.compare=[]",
+            ],
+        )
+        results[loss_name] = Trainer(baseline).fit()
+    return results
+
+
+def format_results(results: dict[str, dict[str, Any]], metric_keys=("delta1_err", "rel")) -> str:
+    """A small table: one row per run, scale-only (UTS-aligned) metrics of the first eval set."""
+    lines = ["scale-only alignment (geometry preserved up to scale), lower is better:"]
+    header = f"{'run':<14}{'eval set':<18}{'steps':>7}" + "".join(f"{k:>13}" for k in metric_keys)
+    lines.append(header)
+    for label, summary in results.items():
+        for set_name, result in summary["metrics"].items():
+            uts = result.get("uts", {})
+            row = f"{label:<14}{set_name:<18}{summary['step']:>7}"
+            lines.append(row + "".join(f"{uts.get(k, float('nan')):>13.4f}" for k in metric_keys))
+    return "\n".join(lines)
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _seed_everything(seed: int) -> None:
+    import random
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _skips_per_sample(batch: dict[str, Any]) -> list[tuple[str, int]]:
+    """(dataset, skipped reads) per sample of ``batch``."""
+    names = list(batch["dataset"])
+    per_sample = batch.get("num_skipped_per_sample")
+    if per_sample is not None:
+        return [(name, int(v)) for name, v in zip(names, per_sample)]
+    total = int(batch.get("num_skipped", 0))
+    if total == 0 or len(set(names)) == 1:
+        return [(name, total if i == 0 else 0) for i, name in enumerate(names)]
+    # Only the batch total is known and the batch mixes datasets: count it under their names.
+    mixed = "+".join(sorted(set(names)))
+    return [(name, 0) for name in names] + [(mixed, total)]
+
+
+def _mean_metric(results: dict[str, Any], key: str) -> float:
+    section, _, metric = key.partition(".")
+    values = [float(r[section][metric]) for r in results.values() if metric in r.get(section, {})]
+    return sum(values) / len(values) if values else math.inf
+
+
+def _colormap(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """Disparity-like map -> RGB uint8 (magma), normalised on its 2-98th percentiles."""
+    valid = np.isfinite(values) if mask is None else (mask & np.isfinite(values))
+    if not valid.any():
+        return np.zeros((*values.shape, 3), np.uint8)
+    low, high = np.percentile(values[valid], [2, 98])
+    scaled = np.clip((values - low) / max(high - low, 1e-8), 0, 1)
+    colored = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
+    return np.where(valid[..., None], colored, 0).astype(np.uint8)
+
+
+def _summary_writer(run_dir: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(run_dir))
