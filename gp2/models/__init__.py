@@ -1,0 +1,30 @@
+"""Depth models (DESIGN.md §5): GP² LRN presets, checkpoints, inference.
+
+Importing this package registers every preset: it imports each module in ``gp2/models/``, so a
+new model family only needs a module with ``@MODELS.register("name")`` presets.
+"""
+
+import importlib
+import pkgutil
+
+from gp2.models.inference import network_size, predict
+from gp2.models.io import describe_mismatch, load_model, save_model, unwrap_model
+from gp2.models.lrn import CRPBlock, DepthModel, LRNDecoder
+from gp2.models.zoo import build_model, model_names
+
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
+
+__all__ = [
+    "CRPBlock",
+    "DepthModel",
+    "LRNDecoder",
+    "build_model",
+    "describe_mismatch",
+    "load_model",
+    "model_names",
+    "network_size",
+    "predict",
+    "save_model",
+    "unwrap_model",
+]

@@ -1,0 +1,93 @@
+"""``predict``: depth (up to scale) for an image of any size, the GP² inference recipe.
+
+The shorter side is resized to ``short_side`` (384) and both sides rounded to a multiple of 32
+(aspect kept as well as the rounding allows), the model runs in inference mode, and its log-depth
+is upsampled bilinearly back to the input size in log space, as the official evaluation does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from gp2.geometry import log_depth_to_depth, unproject
+
+
+def network_size(
+    height: int, width: int, short_side: int = 384, multiple: int = 32
+) -> tuple[int, int]:
+    """``(h, w)`` the network sees: shorter side -> ``short_side``, both rounded to ``multiple``."""
+    scale = short_side / min(height, width)
+    h, w = (max(multiple, round(s * scale / multiple) * multiple) for s in (height, width))
+    return h, w
+
+
+def predict(
+    model: nn.Module,
+    image_rgb: np.ndarray | Tensor,
+    intrinsics: np.ndarray | Tensor | None = None,
+    *,
+    short_side: int = 384,
+    multiple: int = 32,
+) -> dict[str, Tensor]:
+    """Predict depth for one image ``[H,W,3]``/``[3,H,W]`` or a batch ``[B,3,H,W]``, any H, W.
+
+    Args:
+        model: a gp2 model (``output_space == "log_depth"``); run on its own device.
+        image_rgb: RGB, uint8 in [0,255] or float in [0,1]; numpy ``[H,W,3]`` or a tensor
+            ``[3,H,W]`` / ``[B,3,H,W]``.
+        intrinsics: ``[3,3]`` (or ``[B,3,3]``) in pixels of *this* image; adds ``points``.
+        short_side, multiple: the network resolution (see :func:`network_size`).
+
+    Returns:
+        ``log_depth`` and ``depth`` (up to one unknown scale per image), float32 on CPU, ``[H,W]``
+        for one image or ``[B,1,H,W]`` for a batch; with intrinsics, ``points`` ``[H,W,3]`` /
+        ``[B,H,W,3]`` (x right, y down, z forward, in the units of ``depth``).
+    """
+    if getattr(model, "output_space", None) != "log_depth":
+        raise ValueError("predict expects a model whose output_space is 'log_depth'")
+    image, batched = _as_batch(image_rgb)
+    device = next(model.parameters()).device
+    height, width = image.shape[-2:]
+    size = network_size(height, width, short_side, multiple)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            x = F.interpolate(image.to(device), size=size, mode="bilinear", align_corners=False)
+            log_depth = model(x.clamp(0.0, 1.0)).float()
+            log_depth = F.interpolate(log_depth, size=(height, width), mode="bilinear")
+    finally:
+        model.train(was_training)
+    log_depth = log_depth.cpu()
+    out = {"log_depth": log_depth, "depth": log_depth_to_depth(log_depth)}
+    if intrinsics is not None:
+        k = torch.as_tensor(intrinsics, dtype=torch.float32)
+        out["points"] = unproject(out["depth"], k if k.ndim == 3 else k.expand(len(image), 3, 3))
+    if not batched:
+        out = {key: value[0, 0] if key != "points" else value[0] for key, value in out.items()}
+    return out
+
+
+def _as_batch(image_rgb: np.ndarray | Tensor) -> tuple[Tensor, bool]:
+    """``[B,3,H,W]`` float32 in [0,1] and whether the input was batched."""
+    if isinstance(image_rgb, np.ndarray):
+        if image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+            raise ValueError(f"numpy image must be [H,W,3] RGB, got {image_rgb.shape}")
+        image = torch.from_numpy(np.ascontiguousarray(image_rgb)).permute(2, 0, 1)
+    elif isinstance(image_rgb, Tensor):
+        image = image_rgb
+    else:
+        raise TypeError(f"image must be a numpy array or a tensor, got {type(image_rgb)}")
+    batched = image.ndim == 4
+    if not batched:
+        image = image[None]
+    if image.ndim != 4 or image.shape[1] != 3:
+        raise ValueError(f"image must be [3,H,W] or [B,3,H,W] RGB, got {tuple(image_rgb.shape)}")
+    if image.dtype == torch.uint8:
+        return image.float() / 255.0, batched
+    if not image.is_floating_point():
+        raise TypeError(f"image dtype must be uint8 or float, got {image.dtype}")
+    return image.float(), batched

@@ -1,0 +1,124 @@
+"""The GP² Light-Weight RefineNet decoder and the depth model wrapper (DESIGN.md §5).
+
+Shapes: ``B`` batch, ``C_i`` channels of level i (i = 1..5 at strides 2..32), ``H, W`` input size
+(multiples of 32). The decoder maps the five encoder maps to ``log_depth [B,1,H,W]``.
+
+GP²'s decoder differs from the original LRN: a BN "adapt" 1x1 conv opens each CRP block, every
+stage conv has BN, the block returns the *mean* of its ``num_stages + 1`` summands, there is no
+nonlinearity at all, every fusion conv maps level i+1 to level i's *own* width, and the head is a
+1x1 conv at stride 2 followed by a fixed x2 bilinear upsample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class ConvBN(nn.Sequential):
+    """1x1 conv without bias, then BN (``.0`` conv, ``.1`` BN)."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__(
+            nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels)
+        )
+
+
+class CRPBlock(nn.Module):
+    """Chained residual pooling, GP² variant: ``x = ConvBN(x)``; ``t = x``; repeat ``num_stages``
+    times ``t = ConvBN(maxpool5x5_s1(t))``, ``x = x + t``; return ``x / (num_stages + 1)``."""
+
+    def __init__(self, channels: int, num_stages: int = 4):
+        super().__init__()
+        self.adapt = ConvBN(channels, channels)
+        self.stages = nn.ModuleList(ConvBN(channels, channels) for _ in range(num_stages))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.adapt(x)
+        top = x
+        for stage in self.stages:
+            top = stage(F.max_pool2d(top, kernel_size=5, stride=1, padding=2))
+            x = x + top
+        return x / (len(self.stages) + 1)
+
+
+class LRNDecoder(nn.Module):
+    """Top-down refinement over five levels, finest first in ``channels``.
+
+    ``r_5 = CRP_5(f_5)``; ``r_i = CRP_i(up2(fuse_i(r_{i+1})) + f_i)`` with ``fuse_i`` a 1x1 conv
+    (with bias) from ``C_{i+1}`` to ``C_i``; ``head`` is a 1x1 conv ``C_1 -> 1``, then x2 up.
+    Module index ``i`` in ``crp``/``fuse`` is level ``i + 1``.
+    """
+
+    def __init__(self, channels: Sequence[int], num_stages: int = 4):
+        super().__init__()
+        self.channels = list(channels)
+        self.crp = nn.ModuleList(CRPBlock(c, num_stages) for c in self.channels)
+        self.fuse = nn.ModuleList(
+            nn.Conv2d(coarse, fine, 1) for fine, coarse in zip(self.channels, self.channels[1:])
+        )
+        self.head = nn.Conv2d(self.channels[0], 1, 1)
+
+    def forward(self, features: Sequence[Tensor]) -> Tensor:
+        if len(features) != len(self.crp):
+            raise ValueError(f"expected {len(self.crp)} feature maps, got {len(features)}")
+        x = self.crp[-1](features[-1])
+        for level in range(len(features) - 2, -1, -1):
+            x = _up2(self.fuse[level](x)) + features[level]
+            x = self.crp[level](x)
+        return _up2(self.head(x))
+
+
+def _up2(x: Tensor) -> Tensor:
+    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+
+
+class DepthModel(nn.Module):
+    """ImageNet normalisation -> encoder -> decoder; predicts log-depth (up to a shift).
+
+    ``forward(image)``: image ``[B,3,H,W]`` RGB in [0,1], H and W multiples of 32 ->
+    ``log_depth [B,1,H,W]``. ``config`` is the dict ``build_model(**config)`` rebuilds it from
+    (attached by :func:`gp2.models.build_model`).
+
+    ``channels_last`` (a runtime switch, not part of the config) runs the network on NHWC
+    activations: on CPU the 5x5 max-pools of the CRP blocks are ~3x faster that way, which makes a
+    training step ~3x faster. Weights and the returned map keep the default layout.
+    """
+
+    output_space = "log_depth"
+
+    def __init__(self, backbone: nn.Module, decoder: nn.Module, channels_last: bool = True):
+        super().__init__()
+        self.backbone = backbone
+        self.decoder = decoder
+        self.channels_last = channels_last
+        self.config: dict[str, Any] = {}
+        # Constants, not state: kept out of the state dict so checkpoints hold learnt weights only.
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, image: Tensor) -> Tensor:
+        _check_image(image)
+        x = (image - self.mean) / self.std
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.decoder(self.backbone(x)).contiguous()
+
+
+def _check_image(image: Tensor) -> None:
+    if image.ndim != 4 or image.shape[1] != 3:
+        raise ValueError(f"image must be [B,3,H,W] RGB in [0,1], got {tuple(image.shape)}")
+    height, width = image.shape[-2:]
+    exporting = torch.jit.is_tracing() or torch.compiler.is_compiling()
+    if not exporting and (height % 32 or width % 32):
+        raise ValueError(
+            f"image size {height}x{width} is not a multiple of 32; resize or pad it, "
+            "or use gp2.models.predict, which handles any size"
+        )
