@@ -118,7 +118,7 @@ class ETH3D(EvalDepthDataset):
     @classmethod
     def survey(cls, root: Path, split: str) -> Survey:
         cls.check_split(split)
-        on_disk = {p.parent.name for p in root.glob(f"*/{CALIBRATION}/images.txt")}
+        on_disk = {p.parent.parent.name for p in root.glob(f"*/{CALIBRATION}/images.txt")}
         survey = Survey()
         for scene in sorted(on_disk | set(SCENE_IMAGES)):
             calibration = root / scene / CALIBRATION

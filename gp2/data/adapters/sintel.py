@@ -102,7 +102,9 @@ class SintelFinal(EvalDepthDataset):
             for frame in sorted(f for s, f in frames if s == seq):
                 paths = frame_paths(root, seq, frame)
                 absent = [str(p) for p in paths.values() if not p.is_file()]
-                if absent:
+                if len(absent) == len(paths):
+                    survey.missing.append(f"{seq}/{frame} (its .png, .dpt and .cam)")
+                elif absent:
                     survey.missing += absent
                 else:
                     survey.rows.append({k: relative(p, root) for k, p in paths.items()})
