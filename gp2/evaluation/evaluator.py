@@ -12,7 +12,9 @@ shorter side is ``short_side`` (384), each side rounded to a multiple of 32.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -22,6 +24,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from tqdm import tqdm
 
+from gp2.data.io import SampleReadError, read_pfm, read_png_uint16
 from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS, depth_metrics, mean_over_images
 from gp2.evaluation.protocols import (
     ALIGNMENTS,
@@ -29,6 +32,7 @@ from gp2.evaluation.protocols import (
     Protocol,
     align_uts,
     align_utss,
+    crop_border,
     crop_sample,
     protocol_for,
     valid_mask,
@@ -37,8 +41,8 @@ from gp2.geometry import num_valid, unproject
 from gp2.registry import METRICS
 
 PREDICTION_SPACES = ("log_depth", "depth", "disparity", "log_disparity")
-# A prediction whose aspect ratio differs more than this from the GT's is the wrong image (or
-# transposed); resizing to a multiple of 32 changes the ratio by a few percent at most.
+# A prediction whose aspect ratio differs more than this (plus what rounding its sides to a
+# multiple of 32 can do) from the GT's is the wrong image, or transposed.
 ASPECT_TOLERANCE = 0.1
 Predictor = Callable[[list[dict[str, Any]]], list[Tensor]]
 
@@ -70,7 +74,8 @@ def model_predictor(
     model: torch.nn.Module, device: str = "cpu", short_side: int = 384
 ) -> Predictor:
     """A predictor running ``model`` (``forward(image [B,3,h,w]) -> [B,1,h,w]`` in its
-    ``output_space``) at network resolution; samples of one size share a forward pass."""
+    ``output_space``) at network resolution and upsampling its output bilinearly (in that space:
+    log-depth for gp2 models) to each sample's GT size; samples of one size share a forward."""
 
     def predict(samples: list[dict[str, Any]]) -> list[Tensor]:
         sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
@@ -81,6 +86,93 @@ def model_predictor(
             for group in groups:
                 batch = torch.stack(group).to(device=device, dtype=torch.float32)
                 outputs.extend(model(batch).float())
+        return [
+            resize_prediction(out, tuple(s["target"].shape[-2:]))[0]
+            for out, s in zip(outputs, samples)
+        ]
+
+    return predict
+
+
+# --- saved predictions ---------------------------------------------------------------------
+
+PREDICTION_SUFFIXES = (".npy", ".pfm", ".png")
+
+
+def read_prediction_file(path: Path) -> Tensor:
+    """One saved prediction map as float32 ``[H,W]``: ``.npy``, ``.pfm`` or 16-bit ``.png``."""
+    if path.suffix == ".npy":
+        array = np.load(path, allow_pickle=False)
+    elif path.suffix == ".pfm":
+        array = read_pfm(path)
+    elif path.suffix == ".png":
+        array = read_png_uint16(path)
+    else:
+        raise ValueError(f"{path}: unsupported prediction format; use {PREDICTION_SUFFIXES}")
+    return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
+
+
+def find_prediction_file(directory: Path, dataset: str, sample_id: str) -> Path:
+    """``directory/<dataset>/<id>`` with the first suffix found; an error naming the sample."""
+    base = Path(directory) / dataset / sample_id
+    for suffix in PREDICTION_SUFFIXES:
+        if base.with_name(base.name + suffix).is_file():
+            return base.with_name(base.name + suffix)
+    raise FileNotFoundError(
+        f"sample {dataset}/{sample_id}: no prediction file {base}"
+        f"{{{','.join(PREDICTION_SUFFIXES)}}}; every sample of the split needs one"
+    )
+
+
+def frame_prediction(values: Tensor, space: str, sample: dict[str, Any]) -> Tensor:
+    """A saved prediction in the frame of the (border-cropped) ``sample``.
+
+    Saved maps are taken to frame the dataset's image as served (uncropped), at any resolution:
+    they are resized to that size (in their own ``space``) and cropped like the GT. A map that
+    already has the cropped GT size is used as it is (what ``save_predictions`` writes).
+    """
+    crop = sample.get("border_crop", 0)
+    cropped_size = tuple(sample["target"].shape[-2:])
+    if crop == 0 or tuple(values.shape[-2:]) == cropped_size:
+        return values
+    check_prediction(values, space, sample["uncropped_size"], sample["id"])
+    full = resize_prediction(values, sample["uncropped_size"])
+    return crop_border(full, crop)[0]
+
+
+def file_predictor(directory: str | Path, dataset: str, space: str) -> Predictor:
+    """A predictor reading ``directory/<dataset>/<id>.{npy,pfm,png}`` for each sample."""
+
+    def predict(samples: list[dict[str, Any]]) -> list[Tensor]:
+        out = []
+        for sample in samples:
+            path = find_prediction_file(Path(directory), dataset, sample["id"])
+            try:
+                values = read_prediction_file(path)
+            except (OSError, ValueError, SampleReadError) as err:
+                raise ValueError(
+                    f"sample {dataset}/{sample['id']}: cannot read {path}: {err}"
+                ) from err
+            out.append(frame_prediction(values.squeeze(), space, sample))
+        return out
+
+    return predict
+
+
+def saving_predictor(predictor: Predictor, directory: str | Path, dataset: str) -> Predictor:
+    """Wrap ``predictor`` to also save each prediction, resized to the cropped GT, as
+    ``directory/<dataset>/<id>.npy`` (float32), so that ``file_predictor`` reproduces the run."""
+
+    def predict(samples: list[dict[str, Any]]) -> list[Tensor]:
+        outputs = predictor(samples)
+        folder = Path(directory) / dataset
+        folder.mkdir(parents=True, exist_ok=True)
+        for sample, values in zip(samples, outputs):
+            full = resize_prediction(values, tuple(sample["target"].shape[-2:]))[0, 0]
+            tmp = folder / f".{sample['id']}.npy.tmp"
+            with open(tmp, "wb") as handle:
+                np.save(handle, full.cpu().numpy().astype(np.float32))
+            os.replace(tmp, folder / f"{sample['id']}.npy")
         return outputs
 
     return predict
@@ -109,7 +201,7 @@ def check_prediction(values: Tensor, space: str, gt_size: tuple[int, int], sampl
         )
     height, width = squeezed.shape
     aspect, gt_aspect = width / height, gt_size[1] / gt_size[0]
-    if abs(aspect / gt_aspect - 1.0) > ASPECT_TOLERANCE:
+    if abs(aspect / gt_aspect - 1.0) > ASPECT_TOLERANCE + 16 / min(height, width):
         raise ValueError(
             f"sample {sample_id}: prediction is {height}x{width} but the GT is "
             f"{gt_size[0]}x{gt_size[1]} (aspect {aspect:.3f} vs {gt_aspect:.3f}): "

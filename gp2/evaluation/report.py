@@ -21,7 +21,9 @@ from gp2.evaluation.protocols import PROTOCOLS
 PAPER_DATASETS = ("tum", "nyu", "sintel", "eth3d", "ibims1")
 
 
-def _atomic_write_text(path: Path, text: str) -> Path:
+def write_text(path: str | Path, text: str) -> Path:
+    """``text`` to ``path`` atomically (temp file + rename), creating the folder."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
@@ -31,7 +33,7 @@ def _atomic_write_text(path: Path, text: str) -> Path:
 
 def write_json(path: str | Path, data: Any) -> Path:
     """``data`` as indented JSON (NaN-free: missing values are ``null``)."""
-    return _atomic_write_text(Path(path), json.dumps(data, indent=2, allow_nan=False) + "\n")
+    return write_text(Path(path), json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
 def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
@@ -41,7 +43,7 @@ def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    return _atomic_write_text(Path(path), buffer.getvalue())
+    return write_text(Path(path), buffer.getvalue())
 
 
 def read_summary(path: str | Path) -> dict[str, Any]:
