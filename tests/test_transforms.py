@@ -1,0 +1,282 @@
+"""Augmentations keep geometry (planes stay planar under the updated intrinsics), never turn an
+invalid pixel valid, leave targets alone under colour jitter; collate builds the batch contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gp2.data.transforms import (
+    ColorJitter,
+    Compose,
+    Crop,
+    HFlip,
+    Pad,
+    Resize,
+    build_eval_transform,
+    build_train_transform,
+    collate,
+    crop_sample,
+    hflip_sample,
+    pad_sample,
+    resize_sample,
+)
+from gp2.geometry import unproject
+
+NORMAL = np.array([0.4, -0.25, 1.0])  # plane n.X = OFFSET, tilted about both axes
+OFFSET = 2.0
+
+
+def intrinsics(fx=60.0, fy=55.0, u0=60.3, v0=45.7) -> torch.Tensor:
+    return torch.tensor([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], dtype=torch.float32)
+
+
+def plane_sample(height=96, width=128, seed=0, invalid_share=0.0) -> dict:
+    """A camera looking at the plane NORMAL.X = OFFSET: exact z-depth through the intrinsics,
+    a linear-ramp image (channel 0 = column, channel 1 = row, in source pixels / 1000), the
+    source column/row of every pixel as extra maps, and optionally random invalid pixels."""
+    k = intrinsics().double()
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rays = np.stack([(u - k[0, 2].item()) / k[0, 0].item(), (v - k[1, 2].item()) / k[1, 1].item()])
+    depth = OFFSET / (NORMAL[0] * rays[0] + NORMAL[1] * rays[1] + NORMAL[2])
+    assert depth.min() > 0
+    rng = np.random.default_rng(seed)
+    mask = rng.random((height, width)) >= invalid_share
+    image = np.stack([u / 1000, v / 1000, rng.random((height, width))]).astype(np.float32)
+    return {
+        "image": torch.from_numpy(image),
+        "target": torch.from_numpy(depth.astype(np.float32))[None],
+        "mask": torch.from_numpy(mask)[None],
+        "intrinsics": intrinsics(),
+        "normals": torch.from_numpy(
+            np.broadcast_to((NORMAL / np.linalg.norm(NORMAL))[:, None, None], (3, height, width))
+            .astype(np.float32)
+            .copy()
+        ),
+        "plane_id": torch.from_numpy(rng.integers(0, 5, (1, height, width))),
+        "source_u": torch.from_numpy(u.astype(np.float32))[None],
+        "source_v": torch.from_numpy(v.astype(np.float32))[None],
+        "supervision": "metric",
+        "target_kind": "depth",
+        "dataset": "plane",
+        "id": f"plane_{seed}",
+    }
+
+
+def plane_residual(sample: dict, k: torch.Tensor | None = None, mirrored: bool = False) -> float:
+    """Largest |n.X / OFFSET - 1| (≈ relative depth error) over valid pixels, X unprojected with
+    the sample's intrinsics, n the known plane normal (x negated once the image is mirrored).
+    The plane is known, not fitted: a wrong principal point or focal length shears the points
+    linearly, which keeps a plane planar but moves it."""
+    k = sample["intrinsics"] if k is None else k
+    points = unproject(sample["target"][None].double(), k[None].double())[0]
+    points = points[sample["mask"][0]].numpy()
+    normal = NORMAL * [-1.0, 1.0, 1.0] if mirrored else NORMAL
+    return float(np.abs(points @ normal / OFFSET - 1.0).max())
+
+
+def is_mirrored(sample: dict) -> bool:
+    """Whether the source columns run right to left in the output."""
+    row = sample["source_u"][0, sample["source_u"].shape[1] // 2]
+    return bool(row[-1] < row[0])
+
+
+def test_intrinsics_follow_each_step_with_the_pixel_centre_convention():
+    sample = plane_sample(height=40, width=50)
+    fx, fy, u0, v0 = 60.0, 55.0, 60.3, 45.7
+    k = resize_sample(sample, (80, 75))["intrinsics"]  # sx = 1.5, sy = 2
+    expected = [[fx * 1.5, 0, (u0 + 0.5) * 1.5 - 0.5], [0, fy * 2, (v0 + 0.5) * 2 - 0.5], [0, 0, 1]]
+    torch.testing.assert_close(k, torch.tensor(expected, dtype=torch.float32))
+    k = crop_sample(sample, 3, 7, 20, 30)["intrinsics"]
+    torch.testing.assert_close(k[:2, 2], torch.tensor([u0 - 7, v0 - 3]))
+    k = pad_sample(sample, 2, 5, 0, 1)["intrinsics"]
+    torch.testing.assert_close(k[:2, 2], torch.tensor([u0 + 5, v0 + 2]))
+    k = hflip_sample(sample)["intrinsics"]
+    torch.testing.assert_close(k, intrinsics(u0=49 - u0))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_mask_aware_linear_keeps_a_tilted_plane_planar(seed):
+    transform = Compose(
+        [
+            Resize(scale=(0.6, 1.7), target_interp="linear"),
+            Pad((120, 150)),
+            Crop((100, 120)),
+            HFlip(0.5),
+        ]
+    )
+    source = plane_sample(seed=seed, invalid_share=0.05)
+    assert plane_residual(source) < 1e-5
+    out = transform(source, np.random.default_rng(seed))
+    assert out["mask"].sum() > 0.25 * out["mask"].numel()
+    assert plane_residual(out, mirrored=is_mirrored(out)) < 2e-5
+    assert plane_residual(out, mirrored=not is_mirrored(out)) > 1e-2
+
+
+def test_the_plane_check_catches_a_half_pixel_error():
+    out = resize_sample(plane_sample(), (131, 175), target_interp="linear")
+    sx, sy = 175 / 128, 131 / 96
+    naive = out["intrinsics"].clone()  # u0' = u0 s, the corner convention
+    naive[0, 2], naive[1, 2] = 60.3 * sx, 45.7 * sy
+    assert plane_residual(out) < 2e-5
+    assert plane_residual(out, naive) > 2e-4
+
+
+@pytest.mark.parametrize("flip", [0.0, 1.0])
+@pytest.mark.parametrize("seed", range(4))
+def test_nearest_copies_the_source_pixel_the_updated_intrinsics_point_at(flip, seed):
+    transform = Compose([Resize(scale=(0.55, 1.8)), Pad((110, 140)), Crop((90, 130)), HFlip(flip)])
+    source = plane_sample(seed=seed, invalid_share=0.2)
+    out = transform(source, np.random.default_rng(seed))
+    (fx, _, u0), (_, fy, v0) = source["intrinsics"].double()[:2].tolist()
+    (fx_out, _, u0_out), (_, fy_out, v0_out) = out["intrinsics"].double()[:2].tolist()
+    v_out, u_out = np.mgrid[0:90, 0:130].astype(np.float64)
+    sign = -1.0 if flip else 1.0  # a flip mirrors the scene: x -> -x
+    u = u0 + sign * fx * (u_out - u0_out) / fx_out  # the source pixel on the same ray
+    v = v0 + fy * (v_out - v0_out) / fy_out
+    inside = (u > -0.5) & (u < 127.5) & (v > -0.5) & (v < 95.5)
+    no_tie = (np.abs(u % 1 - 0.5) > 1e-3) & (np.abs(v % 1 - 0.5) > 1e-3)
+    check = inside & no_tie
+    assert check.mean() > 0.3
+    col, row = np.rint(u[check]).astype(int), np.rint(v[check]).astype(int)
+    np.testing.assert_array_equal(out["source_u"][0].numpy()[check], col)
+    np.testing.assert_array_equal(out["source_v"][0].numpy()[check], row)
+    np.testing.assert_array_equal(out["target"][0].numpy()[check], source["target"][0, row, col])
+    np.testing.assert_array_equal(out["mask"][0].numpy()[check], source["mask"][0, row, col])
+    assert not out["mask"][0].numpy()[~inside].any()  # padding is invalid
+    assert set(out["plane_id"].unique().tolist()) <= {-1, 0, 1, 2, 3, 4}
+    # The image is interpolated at the same back-mapped point (channels 0/1 are ramps of 1e-3
+    # per source pixel). Shrinking uses INTER_AREA, which treats pixels as constants: up to
+    # ~1/8 px off on a ramp; a half-pixel error would be 5e-4.
+    interior = (u > 2) & (u < 125) & (v > 2) & (v < 93)
+    np.testing.assert_allclose(out["image"][0].numpy()[interior], u[interior] / 1000, atol=1.5e-4)
+    np.testing.assert_allclose(out["image"][1].numpy()[interior], v[interior] / 1000, atol=1.5e-4)
+
+
+def test_flip_negates_the_normals_x_and_they_match_the_unprojected_plane():
+    out = hflip_sample(resize_sample(plane_sample(), (120, 160), target_interp="linear"))
+    assert plane_residual(out, mirrored=True) < 2e-5
+    expected = NORMAL * [-1, 1, 1] / np.linalg.norm(NORMAL)
+    np.testing.assert_allclose(out["normals"][:, 5, 7].numpy(), expected, atol=1e-6)
+    assert torch.equal(out["normals"], out["normals"][:, :1, :1].expand_as(out["normals"]))
+
+
+def random_mask_sample(rng: np.random.Generator, height: int, width: int) -> dict:
+    """Blobs and salt of invalid pixels holding NaN, inf or huge values; valid depth in [1, 2]."""
+    blobs = torch.nn.functional.interpolate(
+        torch.rand(1, 1, height // 8 + 1, width // 8 + 1), size=(height, width), mode="nearest"
+    )[0, 0].numpy()
+    mask = (blobs > 0.3) & (rng.random((height, width)) > 0.05)
+    target = rng.uniform(1.0, 2.0, (height, width)).astype(np.float32)
+    junk = rng.choice(np.array([np.nan, np.inf, 1e9, 0.0, -5.0], np.float32), (height, width))
+    target = np.where(mask, target, junk)
+    sample = plane_sample(height, width, seed=int(rng.integers(1 << 30)))
+    sample["target"] = torch.from_numpy(target)[None]
+    sample["mask"] = torch.from_numpy(mask)[None]
+    return sample
+
+
+@pytest.mark.parametrize("target_interp", ["nearest", "linear"])
+def test_no_invalid_pixel_becomes_valid(target_interp):
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    transform = Compose(
+        [Resize(scale=(0.4, 2.5), target_interp=target_interp), Pad((48, 48)), Crop((48, 48))]
+    )
+    transform = Compose([*transform.transforms, HFlip(0.5), ColorJitter(0.3)])
+    for _ in range(60):
+        source = random_mask_sample(rng, int(rng.integers(30, 90)), int(rng.integers(30, 90)))
+        out = transform(source, rng)
+        valid = out["mask"][0].numpy()
+        values = out["target"][0].numpy()[valid]
+        assert np.isfinite(values).all() and values.min() >= 1.0 and values.max() <= 2.0
+        # The nearest source pixel of every valid output pixel was valid.
+        col = out["source_u"][0].numpy()[valid].astype(int)
+        row = out["source_v"][0].numpy()[valid].astype(int)
+        assert source["mask"][0].numpy()[row, col].all()
+
+
+def test_linear_target_needs_its_whole_support_valid():
+    source = plane_sample(height=20, width=20)
+    source["mask"][0, 10, 10] = False  # one hole
+    out = resize_sample(source, (47, 47), target_interp="linear")
+    x = (np.arange(47) + 0.5) * 20 / 47 - 0.5  # source coordinate of each output pixel
+    touches = np.abs(x - 10) < 1 - 1e-3  # bilinear support includes column/row 10
+    outside = (x < 0) | (x > 19)  # beyond the outer pixel centres: would be extrapolated
+    expected_invalid = (touches[:, None] & touches[None, :]) | outside[:, None] | outside[None, :]
+    assert outside.sum() == 2 and expected_invalid.sum() > 4
+    np.testing.assert_array_equal(~out["mask"][0].numpy(), expected_invalid)
+
+
+def test_color_jitter_changes_only_the_image():
+    source = plane_sample(seed=3, invalid_share=0.3)
+    out = ColorJitter(0.4)(source, np.random.default_rng(1))
+    for key in ("target", "mask", "intrinsics", "normals", "plane_id"):
+        assert torch.equal(out[key], source[key]), key
+    assert not torch.equal(out["image"], source["image"])
+    assert out["image"].min() >= 0 and out["image"].max() <= 1
+
+
+def test_train_transform_is_reproducible_and_fixed_size():
+    transform = build_train_transform(crop_size=(64, 80), scale_jitter=(1.0, 1.2))
+    source = plane_sample(height=50, width=200, seed=1, invalid_share=0.1)
+    a = transform(source, np.random.default_rng(7))
+    b = transform(source, np.random.default_rng(7))
+    c = transform(source, np.random.default_rng(8))
+    for key in ("image", "target", "mask", "intrinsics"):
+        assert torch.equal(a[key], b[key])
+    assert not torch.equal(a["image"], c["image"])
+    assert a["image"].shape == (3, 64, 80) and a["target"].shape == a["mask"].shape == (1, 64, 80)
+    assert a["image"].dtype == torch.float32 and a["mask"].dtype == torch.bool
+    assert torch.equal(source["target"], plane_sample(50, 200, 1, 0.1)["target"])  # input intact
+
+
+def test_eval_transform_is_deterministic_centre_crop():
+    source = plane_sample(seed=2)
+    out = build_eval_transform(resize_shorter=48, crop_size=(48, 48))(source, None)
+    assert out["image"].shape == (3, 48, 48)
+    assert out["intrinsics"][0, 0] == pytest.approx(60.0 * 64 / 128)
+
+
+def test_transform_rejects_samples_off_the_contract():
+    bad = plane_sample()
+    bad["mask"] = bad["mask"].float()
+    with pytest.raises(ValueError, match="plane_0.*bool"):
+        build_train_transform(crop_size=32)(bad, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="Pad"):
+        Crop((200, 200))(plane_sample(), np.random.default_rng(0))
+
+
+def batch_sample(i: int, size=(8, 8), supervision="uts", k=True) -> dict:
+    sample = {
+        "image": torch.full((3, *size), float(i)),
+        "target": torch.full((1, *size), i + 1.0),
+        "mask": torch.ones((1, *size), dtype=torch.bool),
+        "supervision": supervision,
+        "target_kind": "disparity" if supervision == "utss" else "depth",
+        "dataset": f"d{i % 2}",
+        "id": f"s{i}",
+        "num_skipped": i,
+    }
+    if k:
+        sample["intrinsics"] = intrinsics()
+    return sample
+
+
+def test_collate_builds_the_batch_contract():
+    supervisions = ["metric", "uts", "utss"]
+    batch = collate([batch_sample(i, supervision=s) for i, s in enumerate(supervisions)])
+    assert batch["image"].shape == (3, 3, 8, 8) and batch["mask"].dtype == torch.bool
+    assert batch["target"][:, 0, 0, 0].tolist() == [1.0, 2.0, 3.0]
+    assert batch["is_uts"].tolist() == [True, True, False] and batch["is_uts"].dtype == torch.bool
+    assert batch["supervision"] == supervisions and batch["id"] == ["s0", "s1", "s2"]
+    assert batch["target_kind"] == ["depth", "depth", "disparity"]
+    assert batch["dataset"] == ["d0", "d1", "d0"] and batch["num_skipped"] == 3
+    assert batch["intrinsics"].shape == (3, 3, 3)
+    assert "intrinsics" not in collate([batch_sample(0), batch_sample(1, k=False)])
+
+
+def test_collate_names_the_sample_of_another_size():
+    with pytest.raises(ValueError, match="'s1'.*image"):
+        collate([batch_sample(0), batch_sample(1, size=(8, 9))])
