@@ -13,6 +13,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from gp2.config import ConfigError
+
 
 @dataclasses.dataclass(frozen=True)
 class DistInfo:
@@ -50,6 +52,13 @@ def setup(device: str = "auto") -> DistInfo:
     return DistInfo(rank, world_size, local_rank, torch_device)
 
 
+def is_main_process() -> bool:
+    """Rank 0 (or a single process), from the process group or the torchrun environment."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank() == 0
+    return int(os.environ.get("RANK", "0")) == 0
+
+
 def cleanup() -> None:
     """Leave the process group (if any)."""
     if dist.is_available() and dist.is_initialized():
@@ -64,7 +73,7 @@ def barrier() -> None:
 def per_rank_batch_size(batch_size: int, world_size: int) -> int:
     """The global batch split evenly across ranks; one-line error when it does not divide."""
     if batch_size % world_size:
-        raise ValueError(
+        raise ConfigError(
             f"train.batch_size={batch_size} is not divisible by the world size {world_size}; "
             f"set train.batch_size to a multiple of {world_size}"
         )

@@ -23,7 +23,15 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from gp2.config import Config, OptimConfig, resolve_root, save_config, to_dict, with_overrides
+from gp2.config import (
+    Config,
+    ConfigError,
+    OptimConfig,
+    resolve_root,
+    save_config,
+    to_dict,
+    with_overrides,
+)
 from gp2.engine import distributed
 from gp2.engine.checkpoint import (
     CheckpointManager,
@@ -32,6 +40,11 @@ from gp2.engine.checkpoint import (
     restore_rng_state,
 )
 from gp2.engine.precision import Precision
+
+
+class TrainingError(RuntimeError):
+    """Training had to stop (non-finite losses, unreadable data); the message says why."""
+
 
 # A dataset's skipped share is only judged once this many reads were attempted from it.
 MIN_READS_FOR_SKIP_CHECK = 50
@@ -105,13 +118,15 @@ class Trainer:
             cfg.train.batch_size, self.dist.world_size
         )
         _seed_everything(cfg.train.seed)  # same init on every rank
-        self.model = build_model(
-            cfg.model.name, pretrained=cfg.model.pretrained, **cfg.model.options
-        )
+        with _config_key("model.name"):
+            self.model = build_model(
+                cfg.model.name, pretrained=cfg.model.pretrained, **cfg.model.options
+            )
         self.model.to(self.device)
         if cfg.model.channels_last:
             self.model.to(memory_format=torch.channels_last)
-        self.loss_fn = build_loss(cfg.loss.name, **cfg.loss.options)
+        with _config_key("loss.name"):
+            self.loss_fn = build_loss(cfg.loss.name, **cfg.loss.options)
         self.optimizer = build_optimizer(self.model, cfg.optim)
         self.lr_factor = LrFactor(cfg.optim, cfg.train.max_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_factor)
@@ -234,11 +249,10 @@ class Trainer:
         self.precision.step(self.optimizer)
         self.scheduler.step()
         self.state.consecutive_nonfinite = 0
-        values = {"loss/total": float(loss), "grad_norm": grad_norm}
+        values = {"loss/total": float(loss.detach()), "grad_norm": grad_norm}
         for name, per_term in terms.items():
-            values[f"loss/{name}"] = float(
-                reduce_batch(per_term.float(), mask, min_valid=min_valid)
-            )
+            term = reduce_batch(per_term.detach().float(), mask, min_valid=min_valid)
+            values[f"loss/{name}"] = float(term)
         return {"scalars": values, "per_image": per_image.detach(), "log_depth": log_depth.detach()}
 
     def _to_device(self, batch: dict[str, Any]) -> tuple[torch.Tensor, ...]:
@@ -262,7 +276,7 @@ class Trainer:
         self.state.consecutive_nonfinite += 1
         limit = self.cfg.train.max_consecutive_nonfinite
         if self.state.consecutive_nonfinite >= limit:
-            raise RuntimeError(
+            raise TrainingError(
                 f"{limit} consecutive steps with a non-finite {what} (step {self.state.step + 1}, "
                 f"{self.state.num_nonfinite} in all): lower optim.lr, set optim.grad_clip, "
                 f"use train.precision=fp32, or check the data; last good checkpoint: "
@@ -307,7 +321,7 @@ class Trainer:
         for name, num_read in self.state.num_read.items():
             skipped = self.state.num_skipped.get(name, 0)
             if num_read >= MIN_READS_FOR_SKIP_CHECK and skipped > limit * num_read:
-                raise RuntimeError(
+                raise TrainingError(
                     f"dataset {name!r}: {skipped} of {num_read} samples ({skipped / num_read:.1%}) "
                     f"could not be read, above data.max_skip_fraction={limit}; fix or re-download "
                     f"the files named in the log, re-run make_manifest.py, or raise the limit"
@@ -421,12 +435,12 @@ class Trainer:
     def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
         """Inverse of :meth:`state_dict`, for this rank."""
         if dict(state["model_config"]) != dict(self.model.config):
-            raise ValueError(
+            raise ConfigError(
                 f"{source} holds model {state['model_config']} but model.* builds "
                 f"{dict(self.model.config)}; use a new train.run_dir or train.resume=never"
             )
         if state["world_size"] != self.dist.world_size:
-            raise ValueError(
+            raise ConfigError(
                 f"{source} was written by {state['world_size']} ranks, this run has "
                 f"{self.dist.world_size}; resume with the same number of processes"
             )
@@ -536,6 +550,15 @@ def format_results(results: dict[str, dict[str, Any]], metric_keys=("delta1_err"
 
 
 # --- helpers ---------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _config_key(key: str):
+    """Registry misses (KeyError) become config errors naming ``key``."""
+    try:
+        yield
+    except KeyError as err:
+        raise ConfigError(f"{key}: {err.args[0] if err.args else err}") from None
 
 
 def _seed_everything(seed: int) -> None:

@@ -1,0 +1,37 @@
+"""Train a gp2 model: ``python scripts/train.py --config NAME [key=value ...]``.
+
+NAME is ``configs/NAME(.yaml)`` or a path; overrides are dotted keys typed by the schema
+(``train.max_steps=200 train.run_dir=runs/x``). Under ``torchrun`` each process is one rank.
+Runs listed in ``demo.compare`` are trained afterwards with only the loss changed, and a table
+of scale-only metrics on the eval sets compares them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from gp2.config import ConfigError, load_config
+from gp2.engine import distributed
+from gp2.engine.trainer import TrainingError, format_results, run_experiment
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="configs/NAME(.yaml) or a path")
+    parser.add_argument("overrides", nargs="*", help="dotted key=value, e.g. train.max_steps=200")
+    args = parser.parse_args(argv)
+    try:
+        results = run_experiment(load_config(args.config, args.overrides))
+    except (ConfigError, TrainingError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        distributed.cleanup()
+    if distributed.is_main_process() and any(r["metrics"] for r in results.values()):
+        print(format_results(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
