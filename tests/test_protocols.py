@@ -97,7 +97,7 @@ def test_low_resolution_log_depth_is_upsampled_bilinearly_in_log_space():
 @pytest.mark.parametrize(
     "prediction, space, message",
     [
-        (torch.ones(48, 16), "depth", "aspect"),
+        (torch.ones(192, 64), "depth", "aspect"),
         (-torch.ones(24, 32), "depth", "> 0"),
         (torch.full((24, 32), float("nan")), "log_depth", "NaN"),
         (torch.ones(2, 24, 32), "log_depth", "one map"),
