@@ -1,0 +1,132 @@
+"""scripts/eval.py end to end on fixtures of every evaluation dataset, as distributed."""
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from fixtures.eval_datasets import WRITERS, write_fixture
+
+from gp2.evaluation import DEPTH_METRICS
+from gp2.models import build_model, save_model
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+DATASETS = sorted(WRITERS)
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(f"_gp2_script_{name}", SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+eval_script = _script("eval")
+
+
+def _roots(truths):
+    return [arg for name, t in truths.items() for arg in ("--root", f"{name}={t['root']}")]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """Fixtures of every dataset, a tiny_lrn checkpoint and one checkpoint-mode run."""
+    base = tmp_path_factory.mktemp("e2e")
+    truths = {name: write_fixture(name, base / name, num=2) for name in DATASETS}
+    torch.manual_seed(0)
+    checkpoint = save_model(base / "tiny.pt", build_model("tiny_lrn"))
+    common = ["--datasets", *DATASETS, *_roots(truths), "--allow-partial", "--short-side", "64"]
+    out = base / "ckpt_out"
+    argv = [*common, "--checkpoint", str(checkpoint), "--out", str(out)]
+    assert eval_script.main([*argv, "--save-predictions", str(base / "pred"), "--no-progress"]) == 0
+    return {"base": base, "truths": truths, "common": common, "out": out}
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_checkpoint_run_writes_summary_csv_and_table(world):
+    summary = json.loads((world["out"] / "summary.json").read_text())
+    assert sorted(summary) == DATASETS
+    for name, result in summary.items():
+        assert result["num_samples"] == 2, name
+        for alignment in ("uts", "utss"):
+            assert set(DEPTH_METRICS) <= set(result[alignment]), name
+            assert 0 <= result[alignment]["delta1_err"] <= 1
+            assert result[alignment]["rel"] > 0  # an untrained model is not perfect
+        rows = _csv(world["out"] / f"{name}.csv")
+        assert [r["id"] for r in rows] == world["truths"][name]["ids"]
+        assert "partial" in result or name == "stanford2d3ds"  # 2 of the official count
+    assert "uts_point_rmse" in _csv(world["out"] / "stanford2d3ds.csv")[0]
+    table = (world["out"] / "table.md").read_text()
+    assert table.splitlines()[0].startswith("| method | tum δ>1.25 | nyu δ>1.25 | sintel rel")
+
+
+def test_predictions_mode_reproduces_checkpoint_mode(world):
+    out = world["base"] / "pred_out"
+    argv = [*world["common"], "--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
+    assert eval_script.main([*argv, "--out", str(out), "--no-progress"]) == 0
+    for name in DATASETS:
+        assert _csv(out / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
+    a = json.loads((out / "summary.json").read_text())
+    b = json.loads((world["out"] / "summary.json").read_text())
+    assert {k: (v["uts"], v["utss"]) for k, v in a.items()} == {
+        k: (v["uts"], v["utss"]) for k, v in b.items()
+    }
+
+
+def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
+    # The GT itself x 3.5, saved as depth at the resolution the adapter serves (uncropped for
+    # NYU): scores 0 under UTS everywhere, so framing, crop and masks line up per dataset.
+    for name, truth in world["truths"].items():
+        (tmp_path / "pred" / name).mkdir(parents=True)
+        for sample_id in truth["ids"]:
+            depth = np.where(truth["mask"][sample_id], truth["depth_m"][sample_id], 1.0)
+            np.save(tmp_path / "pred" / name / f"{sample_id}.npy", 3.5 * depth.astype(np.float32))
+    argv = [*world["common"], "--predictions", str(tmp_path / "pred"), "--space", "depth"]
+    assert eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    for name, result in summary.items():
+        assert result["uts"]["rel"] == pytest.approx(0, abs=1e-5), name
+        assert result["uts"]["delta1_err"] == 0, name
+    assert summary["stanford2d3ds"]["uts"]["point_rmse"] == pytest.approx(0, abs=1e-4)
+
+
+def test_missing_prediction_file_names_the_sample(world, tmp_path):
+    name = "sintel"
+    pred = tmp_path / "pred" / name
+    pred.mkdir(parents=True)
+    first, second = world["truths"][name]["ids"][:2]
+    np.save(pred / f"{first}.npy", np.zeros((48, 64), np.float32))
+    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
+    argv += ["--allow-partial", "--predictions", str(tmp_path / "pred"), "--space", "log_depth"]
+    with pytest.raises(FileNotFoundError, match=f"sample {name}/{second}"):
+        eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"])
+
+
+def test_wrong_space_and_transposed_predictions_name_the_sample(world, tmp_path):
+    name = "tum"
+    ids = world["truths"][name]["ids"]
+    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
+    argv += ["--allow-partial", "--predictions", str(tmp_path / "pred"), "--out", str(tmp_path)]
+    (tmp_path / "pred" / name).mkdir(parents=True)
+    for sample_id in ids:
+        np.save(tmp_path / "pred" / name / f"{sample_id}.npy", -np.ones((48, 64), np.float32))
+    with pytest.raises(ValueError, match=f"sample {ids[0]}.*> 0"):
+        eval_script.main([*argv, "--space", "depth", "--no-progress"])
+    np.save(tmp_path / "pred" / name / f"{ids[0]}.npy", np.ones((640, 160), np.float32))
+    with pytest.raises(ValueError, match=f"sample {ids[0]}.*aspect"):
+        eval_script.main([*argv, "--space", "log_depth", "--no-progress"])
+
+
+def test_partial_download_is_refused_with_counts(world, tmp_path):
+    name = "ibims1"
+    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
+    argv += ["--predictions", str(tmp_path), "--space", "depth", "--out", str(tmp_path / "o")]
+    with pytest.raises(FileNotFoundError, match="found 2 of 100"):
+        eval_script.main([*argv, "--no-progress"])
