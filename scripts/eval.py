@@ -19,17 +19,16 @@ from typing import Any
 
 import torch
 
-from gp2.data import build_dataset
-from gp2.data.manifest import resolve_manifest, write_manifest
 from gp2.evaluation import PREDICTION_SPACES, PROTOCOLS, get_protocol
 from gp2.evaluation.evaluator import (
     evaluate_predictions,
     file_predictor,
+    load_eval_model,
     model_predictor,
+    open_eval_dataset,
     saving_predictor,
 )
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
-from gp2.registry import DATASETS
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -65,77 +64,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def load_model(args: argparse.Namespace) -> torch.nn.Module:
-    """The model named by ``--checkpoint`` or ``--model/--weights``, on ``--device``."""
-    from gp2.models import build_model, describe_mismatch
-    from gp2.models import load_model as load_checkpoint
-
-    if args.checkpoint is not None:
-        return load_checkpoint(args.checkpoint).to(args.device).eval()
-    model = build_model(args.model)
-    if not args.weights.is_file():
-        raise FileNotFoundError(f"--weights {args.weights} does not exist")
-    loaded = torch.load(args.weights, map_location="cpu", weights_only=True)
-    state = loaded["model"] if isinstance(loaded, dict) and "model" in loaded else loaded
-    problems = describe_mismatch(model.state_dict(), state)
-    if problems:
-        raise ValueError(f"--weights {args.weights} do not fit model {args.model!r}: {problems}")
-    model.load_state_dict(state)
-    return model.to(args.device).eval()
-
-
-def build_eval_dataset(name: str, root: str | None, split: str, args: argparse.Namespace):
-    """The dataset ``name``: completeness checked, manifest made from a scan if there is none.
-
-    Returns ``(dataset, note)``; ``note`` describes an incomplete split scored with
-    ``--allow-partial`` (None for a complete one).
-    """
-    if name == "synthetic" and root is None:
-        options: dict[str, Any] = {}
-        if args.synthetic_num is not None:
-            options["num"] = args.synthetic_num
-        if args.synthetic_size is not None:
-            options["size"] = tuple(int(v) for v in args.synthetic_size.lower().split("x"))
-        return build_dataset("synthetic", root=None, split=split, **options), None
-    if root is None:
-        raise ValueError(f"dataset {name!r} needs its folder: pass --root {name}=DIR")
-    adapter = DATASETS.get(name)
-    note = None
-    if hasattr(adapter, "missing_report"):
-        report = adapter.missing_report(root, split)
-        if not report.complete:
-            if not args.allow_partial:
-                raise FileNotFoundError(
-                    f"incomplete download: {report}. Complete it, or pass --allow-partial to "
-                    f"score only the samples found (the summary then records it)."
-                )
-            note = str(report)
-            print(f"warning: scoring a partial split: {note}", file=sys.stderr)
-    return build_dataset(
-        name, root, split, manifest=_manifest(adapter, name, root, split, args)
-    ), note
-
-
-def _manifest(adapter, name: str, root: str, split: str, args: argparse.Namespace) -> Path:
-    """The dataset's manifest, or one written under OUT/manifests from a scan of ``root``."""
-    try:
-        return resolve_manifest(name, split, root)
-    except FileNotFoundError:
-        rows = adapter.scan(Path(root), split)
-        if not rows:
-            raise FileNotFoundError(f"found no {name}/{split} samples under {root}") from None
-        path = args.out / "manifests" / name / f"{split}.txt"
-        return write_manifest(path, name, split, adapter.columns, rows, root=str(root))
-
-
-def default_split(name: str, args: argparse.Namespace) -> str:
-    return args.split or get_protocol(name).split
+def synthetic_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``num``/``size`` of the procedural synthetic test split, when given."""
+    options: dict[str, Any] = {}
+    if args.synthetic_num is not None:
+        options["num"] = args.synthetic_num
+    if args.synthetic_size is not None:
+        options["size"] = tuple(int(v) for v in args.synthetic_size.lower().split("x"))
+    return options
 
 
 def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, list[dict]]:
     """Summary and per-sample rows of one dataset."""
     protocol = get_protocol(name)
-    dataset, note = build_eval_dataset(name, root, default_split(name, args), args)
+    options = synthetic_options(args) if name == "synthetic" and root is None else {}
+    dataset, note = open_eval_dataset(
+        name, root, args.split, allow_partial=args.allow_partial,
+        manifest_dir=args.out / "manifests", **options,
+    )  # fmt: skip
+    if note:
+        print(f"warning: scoring a partial split: {note}", file=sys.stderr)
     if args.predictions is not None:
         predictor, space = file_predictor(args.predictions, name, args.space), args.space
     else:
@@ -161,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [d for d in args.datasets if d not in PROTOCOLS]
     if unknown:
         get_protocol(unknown[0])  # raises, listing the known protocols
-    model = None if args.predictions is not None else load_model(args)
+    model = None
+    if args.predictions is None:
+        model = load_eval_model(args.checkpoint, args.model, args.weights, args.device)
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
     for name in args.datasets:

@@ -230,17 +230,18 @@ def log_depth_and_disparity(values: Tensor, space: str) -> tuple[Tensor, Tensor]
     raise ValueError(f"unknown prediction space {space!r}; use one of {PREDICTION_SPACES}")
 
 
-def score_prediction(
+def align_prediction(
     prediction: Tensor, space: str, sample: dict[str, Any], protocol: Protocol
-) -> dict[str, Any]:
-    """One CSV row: ``id``, ``num_valid`` and ``<alignment>_<metric>`` for both alignments.
+) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+    """Both alignments of one prediction to its (border-cropped) sample's GT.
 
-    ``sample`` is already border-cropped; ``prediction`` (any resolution, in ``space``) frames the
-    same view and is resized to the GT here.
+    ``prediction`` (any resolution, in ``space``) frames the same view as the sample and is
+    resized to the GT here. Returns ``({"uts": depth, "utss": depth}, depth_gt, valid)``, all
+    ``[1,1,H,W]`` on the prediction's device, depths in the GT's unit (metres).
     """
-    depth_gt = sample["target"][None].float()
     device = prediction.device
-    depth_gt, mask = depth_gt.to(device), sample["mask"][None].to(device)
+    depth_gt = sample["target"][None].float().to(device)
+    mask = sample["mask"][None].to(device)
     check_prediction(prediction, space, tuple(depth_gt.shape[-2:]), sample["id"])
     values = resize_prediction(prediction, tuple(depth_gt.shape[-2:]))
     valid = valid_mask(depth_gt, mask, protocol)
@@ -249,6 +250,15 @@ def score_prediction(
         "uts": align_uts(log_depth, depth_gt, valid),
         "utss": align_utss(disparity, depth_gt, valid, protocol.depth_cap),
     }
+    return aligned, depth_gt, valid
+
+
+def score_prediction(
+    prediction: Tensor, space: str, sample: dict[str, Any], protocol: Protocol
+) -> dict[str, Any]:
+    """One CSV row: ``id``, ``num_valid`` and ``<alignment>_<metric>`` for both alignments
+    (see :func:`align_prediction` for what ``prediction`` and ``sample`` are)."""
+    aligned, depth_gt, valid = align_prediction(prediction, space, sample, protocol)
     row: dict[str, Any] = {"id": sample["id"], "num_valid": int(num_valid(valid)[0])}
     for alignment, depth_pred in aligned.items():
         for name, value in depth_metrics(depth_pred, depth_gt, valid).items():
@@ -402,3 +412,82 @@ def evaluate_model(
         )
     finally:
         model.train(was_training)
+
+
+# --- where datasets and models come from (scripts/eval.py, scripts/visualize.py) ---------------
+
+
+def open_eval_dataset(
+    name: str,
+    root: str | Path | None = None,
+    split: str | None = None,
+    *,
+    allow_partial: bool = False,
+    manifest_dir: str | Path | None = None,
+    **options: Any,
+) -> tuple[Any, str | None]:
+    """The evaluation dataset ``name`` over ``root``, checked to be complete.
+
+    An incomplete split (the adapter's ``missing_report``: found vs expected, missing files)
+    raises ``FileNotFoundError`` unless ``allow_partial``, which returns its description as the
+    ``note`` to record. Without a manifest, one is made from a scan of ``root`` into
+    ``manifest_dir``. ``synthetic`` without a root renders its procedural split (``options``:
+    ``num``, ``size``, ...). Returns ``(dataset, note)``.
+    """
+    from gp2.data import build_dataset
+    from gp2.data.manifest import resolve_manifest, write_manifest
+    from gp2.evaluation.protocols import get_protocol
+    from gp2.registry import DATASETS
+
+    split = split or get_protocol(name).split
+    if root is None:
+        if name != "synthetic":
+            raise ValueError(f"dataset {name!r} needs its folder: pass --root {name}=DIR")
+        return build_dataset(name, root=None, split=split, **options), None
+    adapter = DATASETS.get(name)
+    note = None
+    if hasattr(adapter, "missing_report"):
+        report = adapter.missing_report(root, split)
+        if not report.complete and not allow_partial:
+            raise FileNotFoundError(
+                f"incomplete download: {report}. Complete it, or pass --allow-partial to score "
+                f"only the samples found (the summary then records it)."
+            )
+        note = None if report.complete else str(report)
+    try:
+        manifest = resolve_manifest(name, split, root)
+    except FileNotFoundError:
+        if manifest_dir is None:
+            raise
+        rows = adapter.scan(Path(root), split)
+        if not rows:
+            raise FileNotFoundError(f"found no {name}/{split} samples under {root}") from None
+        path = Path(manifest_dir) / name / f"{split}.txt"
+        manifest = write_manifest(path, name, split, adapter.columns, rows, root=str(root))
+    return build_dataset(name, root, split, manifest=manifest, **options), note
+
+
+def load_eval_model(
+    checkpoint: str | Path | None = None,
+    model_name: str | None = None,
+    weights: str | Path | None = None,
+    device: str = "cpu",
+) -> torch.nn.Module:
+    """A model in eval mode from a gp2 ``checkpoint``, or ``model_name`` + ``weights`` (a gp2
+    checkpoint or a bare state dict of that model)."""
+    from gp2.models import build_model, describe_mismatch, load_model
+
+    if checkpoint is not None:
+        return load_model(checkpoint).to(device).eval()
+    if model_name is None or weights is None:
+        raise ValueError("give a checkpoint, or a model name with its weights")
+    if not Path(weights).is_file():
+        raise FileNotFoundError(f"weights {weights} do not exist")
+    model = build_model(model_name)
+    loaded = torch.load(weights, map_location="cpu", weights_only=True)
+    state = loaded["model"] if isinstance(loaded, dict) and "model" in loaded else loaded
+    problems = describe_mismatch(model.state_dict(), state)
+    if problems:
+        raise ValueError(f"weights {weights} do not fit model {model_name!r}: {problems}")
+    model.load_state_dict(state)
+    return model.to(device).eval()

@@ -1,0 +1,49 @@
+"""Merge several eval.py results into one ranked table, as the paper's Table 1.
+
+    python scripts/compare.py runs/gp2_eval runs/midas_eval NAME=runs/other/summary.json
+        [--alignment default|uts|utss] [--out table.md]
+
+Each RESULT is an eval.py OUT folder or its summary.json, optionally prefixed ``NAME=`` (default
+name: the folder). Columns: each benchmark's headline metric (TUM δ, NYU δ, Sintel rel, ETH3D
+rel, iBims rel, then others); the last column is the average rank over the rows compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gp2.evaluation.report import markdown_table, read_summary, write_text
+
+
+def parse_result(item: str) -> tuple[str, Path]:
+    """``NAME=PATH`` or ``PATH`` -> (row name, path)."""
+    name, sep, path = item.partition("=")
+    if not sep:
+        path = item
+        resolved = Path(path)
+        name = (resolved.parent if resolved.suffix == ".json" else resolved).name
+    return name, Path(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", nargs="+", metavar="[NAME=]RESULT")
+    parser.add_argument("--alignment", choices=("default", "uts", "utss"), default="default")
+    parser.add_argument("--out", type=Path, help="also write the table here")
+    args = parser.parse_args(argv)
+    results = {}
+    for item in args.results:
+        name, path = parse_result(item)
+        if name in results:
+            raise ValueError(f"two results are named {name!r}; name them with NAME=PATH")
+        results[name] = read_summary(path)
+    table = markdown_table(results, alignment=args.alignment)
+    if args.out is not None:
+        write_text(args.out, table)
+    print(table, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
