@@ -91,6 +91,8 @@ class ModelConfig:
     """Extra keyword arguments of ``build_model``."""
     channels_last: bool = False
     """Run the model in channels_last memory format (faster convolutions on GPUs)."""
+    sync_bn: bool = False
+    """Under multi-GPU DDP, BatchNorm statistics over the global batch (SyncBatchNorm)."""
 
 
 @_section

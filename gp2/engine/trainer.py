@@ -191,6 +191,11 @@ class Trainer:
         # Wrapped after the checkpoint is loaded, so every rank starts from the same weights.
         if not self.dist.enabled:
             return self.model
+        if self.cfg.model.sync_bn:
+            if self.device.type != "cuda":
+                raise ConfigError("model.sync_bn=true needs CUDA devices; set model.sync_bn=false")
+            # Reuses the Parameter objects, so the optimizer built above still holds them.
+            self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         device_ids = [self.device.index] if self.device.type == "cuda" else None
         return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids)
 

@@ -1,0 +1,84 @@
+"""Training throughput: samples/s and the share of step time spent waiting for data.
+
+    python scripts/benchmark_train.py --steps 10     # lite0_lrn, batch 24, 384², CPU (+ CUDA)
+
+Runs the real ``Trainer`` (the demo config with the model, batch and crop overridden) on
+procedurally rendered synthetic scenes, so rendering stands in for image decoding; raise
+``--workers`` to overlap it with the step. The first step (warm-up) is not counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+
+import torch
+
+from gp2.config import load_config
+from gp2.engine.trainer import Trainer
+
+
+def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
+    """Train ``args.steps + 1`` steps on ``device``; figures over all but the first."""
+    size = f"[{args.size},{args.size}]"
+    with tempfile.TemporaryDirectory() as run_dir:
+        overrides = [
+            f"model.name={args.model}",
+            f"train.batch_size={args.batch_size}",
+            f"data.crop_size={size}",
+            f"data.train.0.options.size={size}",
+            f"data.num_workers={args.workers}",
+            f"train.max_steps={args.steps + 1}",
+            f"train.run_dir={run_dir}",
+            f"train.device={device}",
+            f"train.precision={args.precision if device == 'cuda' else 'fp32'}",
+            f"model.channels_last={device == 'cuda'}",
+            "train.resume=never",
+            "train.save_every=0",
+            "train.image_every=0",
+            "train.progress=false",
+            "eval.sets=[]",
+            "demo.compare=[]",
+        ]
+        trainer = Trainer(load_config(args.config, overrides))
+        trainer.fit()
+    timed = trainer.timings[1:]
+    total_s = sum(step for _, step in timed)
+    wait_s = sum(wait for wait, _ in timed)
+    samples = args.batch_size * len(timed)
+    return {
+        "samples_per_s": samples / total_s,
+        "data_wait_share": wait_s / total_s,
+        "compute_samples_per_s": samples / max(total_s - wait_s, 1e-9),
+        "step_ms": 1000 * total_s / len(timed),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=10, help="timed steps (after 1 warm-up)")
+    parser.add_argument("--model", default="lite0_lrn")
+    parser.add_argument("--batch-size", type=int, default=24)
+    parser.add_argument("--size", type=int, default=384, help="square crop side, pixels")
+    parser.add_argument("--workers", type=int, default=0, help="data loader workers")
+    parser.add_argument("--precision", default="bf16", help="autocast on CUDA (CPU: fp32)")
+    parser.add_argument("--config", default="demo_synthetic")
+    parser.add_argument("--device", choices=["all", "cpu", "cuda"], default="all")
+    args = parser.parse_args(argv)
+    devices = ["cpu", "cuda"] if args.device == "all" else [args.device]
+    devices = [d for d in devices if d == "cpu" or torch.cuda.is_available()]
+    print(
+        f"{args.model}, batch {args.batch_size}, {args.size}x{args.size}, {args.workers} workers, "
+        f"{args.steps} timed steps, torch threads {torch.get_num_threads()}"
+    )
+    print(f"{'device':<8}{'samples/s':>11}{'data wait':>11}{'compute-only/s':>16}{'ms/step':>10}")
+    for device in devices:
+        r = benchmark(device, args)
+        print(
+            f"{device:<8}{r['samples_per_s']:>11.2f}{r['data_wait_share']:>10.1%}"
+            f"{r['compute_samples_per_s']:>16.2f}{r['step_ms']:>10.0f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
