@@ -1,0 +1,181 @@
+"""Analytic ray casting of a ``Scene``: z-buffer, normals, plane ids, textures, Lambert + shadows.
+
+Primary rays are cast per shape only through the pixels inside the shape's projected bounding
+sphere, which keeps a scene at 128x128 to a few milliseconds. Shadows are exact rays towards the
+light, tested against the occluders whose bounding-sphere cone from the light contains the point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gp2.data.synthetic.scenes import FAR_M, NEAR_M, Camera, Scene
+from gp2.data.synthetic.shapes import dot
+from gp2.data.synthetic.textures import texture_albedo, value_noise
+
+RAY_DTYPE = np.float32
+
+
+def camera_rays(camera: Camera, height: int, width: int) -> np.ndarray:
+    """World directions ``[3, H, W]`` through pixel centres with camera-frame z = 1 (so the ray
+    parameter is z-depth); pixel ``u`` is the centre of column ``u``, 0-based."""
+    k, r = camera.intrinsics, camera.rotation
+    x = (np.arange(width, dtype=np.float64) - k[0, 2]) / k[0, 0]
+    y = (np.arange(height, dtype=np.float64) - k[1, 2]) / k[1, 1]
+    x, y = x[None, :], y[:, None]
+    rays = np.stack([x * r[i, 0] + y * r[i, 1] + r[i, 2] for i in range(3)])
+    return rays.astype(RAY_DTYPE)
+
+
+def _screen_rect(hull: np.ndarray | None, camera: Camera, height: int, width: int):
+    """Pixel rectangle ``(v0, v1, u0, u1)`` that holds the projection of a convex hull ``[N,3]``;
+    the whole image when the hull reaches behind the camera; ``None`` when off-screen."""
+    if hull is None:
+        return 0, height, 0, width
+    cam = (hull - camera.position) @ camera.rotation  # rows: camera-frame points
+    if cam[:, 2].min() <= 0.05:
+        return 0, height, 0, width
+    k = camera.intrinsics
+    us = k[0, 0] * cam[:, 0] / cam[:, 2] + k[0, 2]
+    vs = k[1, 1] * cam[:, 1] / cam[:, 2] + k[1, 2]
+    u0, u1 = max(0, math.floor(us.min())), min(width, math.ceil(us.max()) + 1)
+    v0, v1 = max(0, math.floor(vs.min())), min(height, math.ceil(vs.max()) + 1)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return v0, v1, u0, u1
+
+
+def cast(scene: Scene, camera: Camera, rays: np.ndarray):
+    """Nearest hit per pixel: z-depth ``[H,W]`` (inf = miss), shape index and face ``[H,W]``."""
+    _, height, width = rays.shape
+    depth = np.full((height, width), np.inf, RAY_DTYPE)
+    shape_index = np.full((height, width), -1, np.int64)
+    face = np.zeros((height, width), np.int64)
+    origin = camera.position.astype(RAY_DTYPE).reshape(3, 1, 1)
+    for i, shape in enumerate(scene.shapes):
+        rect = _screen_rect(shape.hull(), camera, height, width)
+        if rect is None:
+            continue
+        v0, v1, u0, u1 = rect
+        t, f = shape.hit(origin, rays[:, v0:v1, u0:u1])
+        sub_depth = depth[v0:v1, u0:u1]
+        closer = t < sub_depth
+        sub_depth[closer] = t[closer]
+        shape_index[v0:v1, u0:u1][closer] = i
+        face[v0:v1, u0:u1][closer] = f[closer]
+    return depth, shape_index, face
+
+
+def _segments(labels: np.ndarray):
+    """``(label, indices)`` for every non-negative label of a flat int array."""
+    order = np.argsort(labels, kind="stable")
+    sorted_labels = labels[order]
+    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
+    ends = np.r_[starts[1:], labels.size]
+    for s, e in zip(starts, ends):
+        if sorted_labels[s] >= 0:
+            yield int(sorted_labels[s]), order[s:e]
+
+
+def surface_attributes(scene: Scene, points, dirs, shape_index, face):
+    """Per hit pixel (flat): world normals facing the ray ``[3,M]``, plane ids, material ids."""
+    normals = np.zeros_like(points)
+    plane_id = np.full(shape_index.shape, -1, np.int64)
+    material = np.zeros(shape_index.shape, np.int64)
+    for i, idx in _segments(shape_index):
+        shape, f = scene.shapes[i], face[idx]
+        n = shape.normal(points[:, idx], f)
+        normals[:, idx] = n / np.sqrt(dot(n, n))
+        plane_id[idx] = np.asarray(shape.plane_ids)[f]
+        material[idx] = np.asarray(shape.materials)[f]
+    facing_away = dot(normals, dirs) > 0
+    normals[:, facing_away] *= -1.0
+    return normals, plane_id, material
+
+
+def shadow_visibility(scene: Scene, points, shape_index) -> np.ndarray:
+    """1 where the light reaches a surface point ``[3,M]``, 0 where an occluder blocks it."""
+    to_light = scene.light_position.astype(points.dtype)[:, None] - points
+    dist = np.sqrt(dot(to_light, to_light))
+    visible = np.ones(points.shape[1])
+    for j, shape in enumerate(scene.shapes):
+        bound = shape.bound()
+        if not shape.occluder or bound is None:
+            continue
+        centre, radius = bound
+        w = centre - scene.light_position
+        w_len = float(np.sqrt(dot(w, w)))
+        cos_cone = math.sqrt(max(0.0, 1.0 - (radius / w_len) ** 2)) if w_len > radius else -1.0
+        cos_point = -dot(to_light, w.tolist()) / (dist * w_len)
+        candidates = np.flatnonzero(
+            (cos_point >= cos_cone) & (dist > w_len - radius) & (shape_index != j) & (visible > 0)
+        )
+        if candidates.size:
+            t, _ = shape.hit(points[:, candidates], to_light[:, candidates])
+            visible[candidates[t < 1.0]] = 0.0
+    return visible
+
+
+def sky_colour(scene: Scene, dirs: np.ndarray, clouds: bool = True) -> np.ndarray:
+    """RGB ``[3,M]`` of the sky along (unnormalised) world directions ``[3,M]``."""
+    elevation = np.clip(dirs[2] / np.sqrt(dot(dirs, dirs)), 0.0, 1.0)
+    base = scene.sky_horizon[:, None] + (scene.sky_zenith - scene.sky_horizon)[:, None] * elevation
+    if not clouds:
+        return base
+    cover = value_noise(dirs / np.maximum(np.abs(dirs[2]), 0.05) * 0.6, scene.noise_table)
+    return base + (1.0 - base) * (0.5 * np.clip(cover - 0.5, 0.0, 1.0))
+
+
+def shade(scene: Scene, points, normals, material, shape_index, shadows: bool) -> np.ndarray:
+    """Lambertian RGB ``[3,M]``: textured albedo x (ambient + direct x cosine x shadow)."""
+    albedo = np.zeros_like(points)
+    for m, idx in _segments(material):
+        albedo[:, idx] = texture_albedo(scene.materials[m], points[:, idx], scene.noise_table)
+    to_light = scene.light_position.astype(points.dtype)[:, None] - points
+    dist2 = dot(to_light, to_light)
+    cosine = np.maximum(dot(normals, to_light) / np.sqrt(dist2), 0.0)
+    if math.isfinite(scene.light_falloff_m):
+        cosine = cosine / (1.0 + dist2 / scene.light_falloff_m**2)
+    if shadows:
+        cosine = cosine * shadow_visibility(scene, points, shape_index)
+    light = scene.ambient + (1.0 - scene.ambient) * cosine
+    return albedo * light * scene.light_colour[:, None]
+
+
+def render_view(scene: Scene, camera: Camera, height: int, width: int, shadows: bool = True):
+    """Image, z-depth, camera-frame normals and plane ids of one view (numpy, float32/int64)."""
+    rays = camera_rays(camera, height, width)
+    depth, shape_index, face = cast(scene, camera, rays)
+    hit = np.flatnonzero(np.isfinite(depth))
+    dirs = rays.reshape(3, -1)
+    dirs_hit, t = dirs[:, hit], depth.reshape(-1)[hit]
+    points = camera.position.astype(RAY_DTYPE)[:, None] + t * dirs_hit
+    idx_hit = shape_index.reshape(-1)[hit]
+    normals_w, plane_hit, material = surface_attributes(
+        scene, points, dirs_hit, idx_hit, face.reshape(-1)[hit]
+    )
+    colour = shade(scene, points, normals_w, material, idx_hit, shadows)
+    if math.isfinite(scene.haze_m):
+        ray_len = t * np.sqrt(dot(dirs_hit, dirs_hit))
+        haze = ray_len / (ray_len + scene.haze_m)
+        colour = colour + (sky_colour(scene, dirs_hit, clouds=False) - colour) * haze
+    image = np.empty((3, height * width))
+    image[:, hit] = colour
+    miss = np.flatnonzero(~np.isfinite(depth.reshape(-1)))
+    if miss.size:
+        image[:, miss] = sky_colour(scene, dirs[:, miss])
+    r = camera.rotation
+    normals = np.zeros((3, height * width))
+    for i in range(3):  # camera frame = R^T world
+        normals[i, hit] = r[0, i] * normals_w[0] + r[1, i] * normals_w[1] + r[2, i] * normals_w[2]
+    plane_id = np.full(height * width, -1, np.int64)
+    plane_id[hit] = plane_hit
+    return {
+        "image": np.clip(image, 0.0, 1.0).T.reshape(height, width, 3).astype(np.float32),
+        "depth": depth.astype(np.float32),
+        "mask": np.isfinite(depth) & (depth > NEAR_M) & (depth < FAR_M),
+        "normals": normals.T.reshape(height, width, 3).astype(np.float32),
+        "plane_id": plane_id.reshape(height, width),
+    }

@@ -1,0 +1,129 @@
+"""Procedural scenes: exact geometry, determinism, stereo, the adapter and its disk layout."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gp2.data.synthetic import FAR_M, NEAR_M, render_scene, render_stereo, scene_config
+from gp2.geometry import unproject
+
+SEEDS = [(0, "indoor"), (1, "outdoor"), (2, "indoor"), (3, "outdoor"), (4, "any"), (5, "any")]
+
+
+def _points(scene: dict) -> np.ndarray:
+    depth = torch.from_numpy(np.where(scene["mask"], scene["depth"], 1.0).astype(np.float64))
+    return unproject(depth, torch.from_numpy(scene["intrinsics"])).numpy()
+
+
+@pytest.mark.parametrize("seed,kind", SEEDS)
+def test_contract_and_depth_range(seed, kind):
+    s = render_scene(seed, 48, 64, kind)
+    assert s["image"].shape == (48, 64, 3) and s["image"].dtype == np.float32
+    assert s["image"].min() >= 0.0 and s["image"].max() <= 1.0
+    assert s["depth"].dtype == np.float32 and s["plane_id"].dtype == np.int64
+    valid = s["mask"]
+    assert valid.any()
+    assert np.array_equal(valid, np.isfinite(s["depth"]))  # sky is the only invalid region
+    assert s["depth"][valid].min() > NEAR_M and s["depth"][valid].max() < FAR_M
+    norms = np.linalg.norm(s["normals"][valid], axis=-1)
+    np.testing.assert_allclose(norms, 1.0, atol=1e-5)
+    assert (s["plane_id"][~valid] == -1).all()
+    rays = _points(s)[valid]
+    assert (np.sum(s["normals"][valid] * rays, axis=-1) <= 1e-6).all()  # normals face the camera
+    k = s["intrinsics"]
+    assert k[0, 0] == k[1, 1] and 40 <= np.degrees(2 * np.arctan(32 / k[0, 0])) <= 100
+
+
+@pytest.mark.parametrize("seed,kind", SEEDS)
+def test_planes_are_coplanar_and_match_normals(seed, kind):
+    s = render_scene(seed, 48, 64, kind)
+    points, checked = _points(s), 0
+    for pid in np.unique(s["plane_id"][s["plane_id"] >= 0]):
+        sel = (s["plane_id"] == pid) & s["mask"]
+        if sel.sum() < 10:
+            continue
+        p = points[sel]
+        centred = p - p.mean(axis=0)
+        _, sing, vt = np.linalg.svd(centred, full_matrices=False)
+        normal = vt[2]
+        extent = np.linalg.norm(p, axis=1).mean()
+        residual = np.abs(centred @ normal).max() / extent
+        if sing[1] / extent < 1e-3:  # a sliver of pixels on a line: no plane to fit
+            continue
+        assert residual < 1e-4, (pid, residual)
+        cosine = np.abs(s["normals"][sel] @ normal)
+        assert cosine.min() > 1 - 1e-4, (pid, cosine.min())
+        checked += 1
+    assert checked >= 1
+
+
+def test_room_floor_lies_at_world_height_zero():
+    # Pins the intrinsics convention (pixel centres, principal point) and the pose together.
+    s = render_scene(7, 40, 56, "indoor")
+    floor = (s["plane_id"] == 4) & s["mask"]  # room faces come first; face 4 is the floor
+    assert floor.sum() > 20
+    cam = _points(s)[floor]
+    pose = s["camera_to_world"]
+    world = cam @ pose[:3, :3].T + pose[:3, 3]
+    assert np.abs(world[:, 2]).max() < 1e-4 * np.linalg.norm(cam, axis=1).max()
+
+
+@pytest.mark.parametrize("kind", ["indoor", "outdoor"])
+def test_same_seed_same_arrays_other_seed_differs(kind):
+    a, b = render_scene(11, 32, 40, kind), render_scene(11, 32, 40, kind)
+    for key in ("image", "depth", "mask", "normals", "plane_id", "intrinsics"):
+        assert np.array_equal(a[key], b[key]), key
+    c = render_scene(12, 32, 40, kind)
+    assert not np.array_equal(a["image"], c["image"])
+
+
+def test_outdoor_has_invalid_sky_and_any_mixes_kinds():
+    s = render_scene(1, 48, 64, "outdoor")
+    assert (~s["mask"]).any() and np.isinf(s["depth"][~s["mask"]]).all()
+    kinds = {render_scene(seed, 8, 8, "any")["kind"] for seed in range(12)}
+    assert kinds == {"indoor", "outdoor"}
+
+
+@pytest.mark.parametrize("seed,kind", [(0, "indoor"), (1, "outdoor")])
+def test_stereo_disparity_is_exact_and_consistent_with_right_view(seed, kind):
+    s = render_stereo(seed, 48, 64, baseline=0.2, kind=kind)
+    valid, f = s["mask"], s["intrinsics"][0, 0]
+    np.testing.assert_allclose(s["disparity"][valid], f * 0.2 / s["depth"][valid], rtol=1e-6)
+    assert (s["disparity"][~valid] == 0).all()
+    # A rectified pair sees the same z at left u and right u - d (away from occlusions).
+    v, u = np.nonzero(valid)
+    x = u - s["disparity"][v, u]
+    inside = (x >= 0) & (x <= 62)
+    v, u, x = v[inside], u[inside], x[inside]
+    x0 = np.floor(x).astype(int)
+    w = x - x0
+    right = s["right_depth"].astype(np.float64)
+    z_right = (1 - w) * right[v, x0] + w * right[v, x0 + 1]
+    agree = np.abs(z_right - s["depth"][v, u]) < 1e-3 * s["depth"][v, u]
+    assert agree.mean() > 0.85
+    assert not np.array_equal(s["image"], s["right"])
+
+
+def test_auto_baseline_gives_a_usable_disparity_range():
+    s = render_stereo(3, 64, 96)
+    d = s["disparity"][s["mask"]]
+    assert s["baseline"] > 0 and 3.0 < np.percentile(d, 95) < 0.2 * 96
+
+
+def test_scene_knobs_change_diversity_and_are_checked():
+    def planes(**kw):
+        return np.mean(
+            [render_scene(s, 32, 32, "indoor", **kw)["plane_id"].max() for s in range(6)]
+        )
+
+    assert planes(preset="hard") > planes(num_objects=(0, 0))
+    plain = render_scene(0, 32, 32, "indoor", textures=("plain",), plain_fraction=0.0)
+    assert np.array_equal(plain["depth"], render_scene(0, 32, 32, "indoor")["depth"])
+    with pytest.raises(TypeError, match="num_objectz"):
+        scene_config(num_objectz=3)
+    with pytest.raises(ValueError, match="textures"):
+        scene_config(textures=("velvet",))
+    with pytest.raises(ValueError, match="kind"):
+        render_scene(0, 8, 8, "underwater")
