@@ -1,0 +1,126 @@
+"""Side-by-side pictures (RGB | GT | prediction | error) and PLY point clouds of evaluated samples.
+
+    python scripts/visualize.py --dataset NAME [--root DIR]
+        (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
+        --out OUT [--num 4] [--alignment uts|utss] [--ascii]
+
+For each of the first ``--num`` samples, writes ``OUT/<dataset>/<id>.png`` (depth as inverse-depth
+colormap on one scale for GT and prediction, error = |d - d*| / d* from 0 to 0.5) and, when the
+sample has intrinsics, ``<id>_gt.ply`` / ``<id>_pred.ply`` (x y z red green blue, opens in
+MeshLab / Open3D) and ``<id>_points.png`` (both clouds rendered from the same oblique view).
+The prediction shown is aligned to the GT as the protocol does (``--alignment``, default uts).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from gp2.evaluation import PREDICTION_SPACES, get_protocol
+from gp2.evaluation.evaluator import (
+    align_prediction,
+    file_predictor,
+    load_eval_model,
+    model_predictor,
+    open_eval_dataset,
+    prepare_sample,
+)
+from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
+from gp2.evaluation.report import colorize_depth, colorize_error, side_by_side, write_png
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--root", default=None, help="dataset folder (synthetic: optional)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", type=Path)
+    source.add_argument("--model")
+    source.add_argument("--predictions", type=Path)
+    parser.add_argument("--weights", type=Path)
+    parser.add_argument("--space", choices=PREDICTION_SPACES)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--split", default=None)
+    parser.add_argument("--num", type=int, default=4, help="samples to draw (the first N)")
+    parser.add_argument("--alignment", choices=("uts", "utss"), default="uts")
+    parser.add_argument("--ascii", action="store_true", help="ASCII PLY (default: binary)")
+    parser.add_argument("--short-side", type=int, default=384)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    args = parser.parse_args(argv)
+    if args.predictions is not None and args.space is None:
+        parser.error("--predictions needs --space")
+    if args.model is not None and args.weights is None:
+        parser.error("--model needs --weights")
+    return args
+
+
+def draw_sample(sample: dict, depth_pred: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """RGB | GT | prediction | error panels, BGR uint8."""
+    depth_gt = sample["target"][0].numpy()
+    rgb = (255 * sample["image"].permute(1, 2, 0).numpy().clip(0, 1) + 0.5).astype(np.uint8)
+    lo, hi = np.percentile(depth_gt[valid], [2, 98]) if valid.any() else (None, None)
+    error = np.abs(depth_pred - depth_gt) / np.where(valid, depth_gt, 1.0)
+    return side_by_side(
+        [
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+            colorize_depth(depth_gt, valid, lo, hi),
+            colorize_depth(depth_pred, None, lo, hi),
+            colorize_error(error, valid),
+        ]
+    )
+
+
+def write_clouds(folder: Path, sample: dict, depth_pred, valid, binary: bool) -> None:
+    """GT and prediction as PLY, and both rendered side by side from one view."""
+    k = sample["intrinsics"].numpy()
+    rgb = sample["image"].permute(1, 2, 0).numpy()
+    gt_points, colors = depth_to_points(sample["target"][0].numpy(), k, valid, rgb)
+    pred_points, _ = depth_to_points(depth_pred, k, valid, rgb)
+    write_ply(folder / f"{sample['id']}_gt.ply", gt_points, colors, binary=binary)
+    write_ply(folder / f"{sample['id']}_pred.ply", pred_points, colors, binary=binary)
+    center = np.median(gt_points, axis=0) if len(gt_points) else np.zeros(3)
+    extent = (
+        float(np.percentile(np.linalg.norm(gt_points - center, axis=1), 95))
+        if len(gt_points)
+        else 1.0
+    )
+    size = sample["target"].shape[-2:]
+    views = [
+        render_points(p, colors, size, center=center, extent=extent)
+        for p in (gt_points, pred_points)
+    ]
+    write_png(folder / f"{sample['id']}_points.png", side_by_side([v[:, :, ::-1] for v in views]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    protocol = get_protocol(args.dataset)
+    dataset, _ = open_eval_dataset(
+        args.dataset, args.root, args.split, allow_partial=True, manifest_dir=args.out / "manifests"
+    )
+    if args.predictions is not None:
+        predictor, space = file_predictor(args.predictions, args.dataset, args.space), args.space
+    else:
+        model = load_eval_model(args.checkpoint, args.model, args.weights, args.device)
+        predictor = model_predictor(model, args.device, args.short_side)
+        space = getattr(model, "output_space", "log_depth")
+    folder = args.out / args.dataset
+    for index in range(min(args.num, len(dataset))):
+        sample = prepare_sample(dataset[index], protocol)
+        prediction = predictor([sample])[0].to(args.device)
+        aligned, _, valid = align_prediction(prediction, space, sample, protocol)
+        depth_pred = aligned[args.alignment][0, 0].cpu().numpy()
+        valid_np = valid[0, 0].cpu().numpy()
+        write_png(folder / f"{sample['id']}.png", draw_sample(sample, depth_pred, valid_np))
+        if sample.get("intrinsics") is not None:
+            write_clouds(folder, sample, depth_pred, valid_np, binary=not args.ascii)
+        print(f"wrote {folder / sample['id']}.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
