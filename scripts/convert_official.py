@@ -1,0 +1,32 @@
+"""Convert an official GP² (or, later, LeReS) checkpoint into a gp2 checkpoint.
+
+    python scripts/convert_official.py IN OUT --from gp2 --model lite0_lrn|b5_lrn
+
+``IN`` is the released file as downloaded (e.g. ``lite0_lrn4.pth``, ``b5_lrn4.pth``); ``OUT`` is a
+gp2 checkpoint that ``gp2.models.load_model(OUT)`` opens. The official head predicts
+log-disparity; the converted model predicts log-depth (its head is negated), so both give the
+same depth up to scale.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gp2.models.convert import CONVERTERS, convert_checkpoint
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("src", type=Path, help="official checkpoint file")
+    parser.add_argument("dst", type=Path, help="gp2 checkpoint to write")
+    parser.add_argument("--from", dest="source", required=True, choices=CONVERTERS.names())
+    parser.add_argument("--model", required=True, help="gp2 preset, e.g. lite0_lrn or b5_lrn")
+    args = parser.parse_args(argv)
+    path = convert_checkpoint(args.src, args.dst, args.source, args.model)
+    print(f"wrote {path} ({args.model}, from the official {args.source} release)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
