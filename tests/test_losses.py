@@ -160,6 +160,29 @@ def test_uts_known_value():
     )
 
 
+def test_local_masked_median_equals_geometry_masked_median():
+    from gp2.geometry import masked_median as reference
+    from gp2.losses.core import masked_median
+
+    l, _, m, _ = make_batch(12, b=5, h=7, w=8, keep=0.5)
+    m[3] = False
+    dirty = torch.where(m, l, torch.tensor(float("nan")))
+    assert torch.equal(masked_median(dirty, m), reference(l, m))
+
+
+@pytest.mark.parametrize("rows", ["all_uts", "no_uts"])
+def test_batches_of_one_supervision_kind(rows):
+    l, d, m, _ = make_batch(13)
+    is_uts = torch.full((4,), rows == "all_uts")
+    for name in loss_names():
+        x = l.clone().requires_grad_(True)
+        total, terms = build_loss(name)(x, d, m, is_uts)
+        reduce_batch(total, m).backward()  # must work even when every term is 0
+        assert torch.isfinite(x.grad).all(), name
+        if rows == "no_uts" and name in ("uts_only", "silog", "ilnr", "megadepth_grad"):
+            assert torch.equal(total, torch.zeros(4)) and torch.equal(x.grad, torch.zeros_like(x))
+
+
 # --- ranking loss ------------------------------------------------------------------------------
 
 

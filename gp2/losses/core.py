@@ -24,7 +24,7 @@ from typing import NamedTuple, TypeVar
 import torch
 from torch import Tensor
 
-from gp2.geometry import check_map_and_mask, masked_mean, masked_median, masked_std, num_valid
+from gp2.geometry import check_map_and_mask, num_valid
 
 F = TypeVar("F", bound=Callable[..., Tensor])
 
@@ -36,6 +36,7 @@ class Prepared(NamedTuple):
     target: Tensor  # [B,1,H,W], 1 at invalid pixels
     valid: Tensor  # [B,1,H,W] bool, False everywhere in images below min_valid
     enough: Tensor  # [B] bool, image has >= min_valid valid pixels
+    count: Tensor  # [B] float32, number of valid pixels (at least 1, to divide by)
 
 
 def float32_no_autocast(fn: F) -> F:
@@ -101,11 +102,34 @@ def prepare(
     valid = mask & torch.isfinite(target)
     positive = torch.as_tensor(positive_target, device=target.device).view(-1, 1, 1, 1)
     valid = valid & (~positive | (target > 0))
-    enough = num_valid(valid) >= min_valid
+    count = num_valid(valid)
+    enough = count >= min_valid
     valid = valid & enough.view(-1, 1, 1, 1)
     log_depth = torch.where(valid, log_depth, 0.0)
     target = torch.where(valid, target, 1.0)
-    return Prepared(log_depth, target, valid, enough)
+    count = torch.where(enough, count, 0).clamp(min=1).float()
+    return Prepared(log_depth, target, valid, enough, count)
+
+
+def mean_valid(x: Tensor, valid: Tensor, count: Tensor) -> Tensor:
+    """Mean of ``x`` over valid pixels per image, ``[B]``, given the (clamped) ``count``.
+
+    :func:`gp2.geometry.masked_mean` with the count computed once per loss: counting a bool
+    map is a full int64 copy, a visible share of a loss's time at 384x384.
+    """
+    return torch.where(valid, x, 0.0).sum(dim=(1, 2, 3)) / count
+
+
+def masked_median(x: Tensor, mask: Tensor) -> Tensor:
+    """Lower median of ``x`` over valid pixels per image ``[B]``; 0 for an image without any.
+
+    The same values as :func:`gp2.geometry.masked_median` (a test checks it), by selection
+    (``nanmedian``) instead of a full sort: about 4x faster at 384x384, which matters in a loss
+    evaluated every step.
+    """
+    nan = torch.full((), float("nan"), dtype=x.dtype, device=x.device)
+    median = torch.where(mask, x, nan).flatten(1).nanmedian(dim=1).values
+    return torch.where(num_valid(mask) > 0, median, 0.0)
 
 
 def zero_unless(enough: Tensor, per_image: Tensor) -> Tensor:
@@ -113,11 +137,11 @@ def zero_unless(enough: Tensor, per_image: Tensor) -> Tensor:
     return torch.where(enough, per_image, 0.0)
 
 
-def normalise_mean_std(x: Tensor, valid: Tensor, eps: float) -> Tensor:
-    """``(x - mean) / std`` per image over valid pixels (std floored by ``eps``)."""
-    mean = masked_mean(x, valid).view(-1, 1, 1, 1)
-    std = masked_std(x, valid, eps).view(-1, 1, 1, 1)
-    return (x - mean) / std
+def normalise_mean_std(x: Tensor, valid: Tensor, count: Tensor, eps: float) -> Tensor:
+    """``(x - mean) / std`` per image over valid pixels (population std, floored by ``eps``)."""
+    centred = x - mean_valid(x, valid, count).view(-1, 1, 1, 1)
+    std = torch.sqrt(mean_valid(centred**2, valid, count) + eps**2)
+    return centred / std.view(-1, 1, 1, 1)
 
 
 # --- terms on prepared inputs (shared by the public losses and the registry wrappers) ---------
@@ -127,14 +151,14 @@ def uts_term(p: Prepared) -> Tensor:
     """L_UTS on prepared inputs whose target is depth, ``[B]``."""
     residual = p.log_depth - torch.log(p.target)
     median = masked_median(residual, p.valid).view(-1, 1, 1, 1)
-    return zero_unless(p.enough, masked_mean((residual - median).abs(), p.valid))
+    return zero_unless(p.enough, mean_valid((residual - median).abs(), p.valid, p.count))
 
 
-def utss_term(log_depth: Tensor, disparity: Tensor, valid: Tensor, enough: Tensor, eps: float):
-    """L_UTSS on sanitised float32 maps whose target is disparity, ``[B]``."""
-    pred_hat = normalise_mean_std(torch.exp(-log_depth), valid, eps)
-    target_hat = normalise_mean_std(disparity, valid, eps)
-    return zero_unless(enough, masked_mean((pred_hat - target_hat).abs(), valid))
+def utss_term(p: Prepared, disparity: Tensor, eps: float) -> Tensor:
+    """L_UTSS on prepared inputs, ``disparity`` the sanitised target in disparity space, ``[B]``."""
+    pred_hat = normalise_mean_std(torch.exp(-p.log_depth), p.valid, p.count, eps)
+    target_hat = normalise_mean_std(disparity, p.valid, p.count, eps)
+    return zero_unless(p.enough, mean_valid((pred_hat - target_hat).abs(), p.valid, p.count))
 
 
 def disparity_target(p: Prepared, is_uts: Tensor | bool) -> Tensor:
@@ -186,7 +210,7 @@ def utss_loss(
         Per-image loss ``[B]`` (float32, in normalised-disparity units).
     """
     p = prepare(log_depth, disparity, mask, False, min_valid, "disparity")
-    return utss_term(p.log_depth, p.target, p.valid, p.enough, eps)
+    return utss_term(p, p.target, eps)
 
 
 def gp2_terms(
@@ -203,20 +227,30 @@ def gp2_terms(
     p = prepare(log_depth, target, mask, is_uts, min_valid)
     out = {}
     if "uts" in names:
-        out["uts"] = _masked_uts_rows(p, is_uts)
+        out["uts"] = on_rows(uts_term, p, is_uts)
     if "utss" in names:
-        disparity = disparity_target(p, is_uts)
-        out["utss"] = utss_term(p.log_depth, disparity, p.valid, p.enough, eps)
+        out["utss"] = utss_term(p, disparity_target(p, is_uts), eps)
     return out
 
 
-def _masked_uts_rows(p: Prepared, is_uts: Tensor) -> Tensor:
-    # Restrict L_UTS to the UTS rows *before* taking logs: a disparity row may hold values <= 0,
-    # and a NaN computed there would poison the gradient even behind a torch.where.
-    rows = is_uts.view(-1, 1, 1, 1)
-    uts_valid = p.valid & rows
-    uts_p = Prepared(p.log_depth, torch.where(uts_valid, p.target, 1.0), uts_valid, p.enough)
-    return torch.where(is_uts, uts_term(uts_p), 0.0)
+def select_rows(p: Prepared, index: Tensor) -> Prepared:
+    """The images ``index`` of prepared inputs (a gather, not a Python loop)."""
+    return Prepared(*(x.index_select(0, index) for x in p))
+
+
+def on_rows(term: Callable[[Prepared], Tensor], p: Prepared, rows: Tensor) -> Tensor:
+    """``term`` evaluated on the images where ``rows`` (bool ``[B]``) only, exact 0 elsewhere.
+
+    Only those images are computed, so a depth-space term costs nothing on UTSS rows and never
+    takes the log of a disparity (a NaN there would poison the gradient even behind a where).
+    """
+    if bool(rows.all()):
+        return term(p)
+    if not bool(rows.any()):  # still part of the graph, so backward() works on any batch
+        return torch.where(torch.zeros_like(p.valid), p.log_depth, 0.0).sum(dim=(1, 2, 3))
+    index = rows.nonzero().squeeze(1)
+    values = term(select_rows(p, index))
+    return torch.zeros_like(p.count).index_copy(0, index, values)
 
 
 @float32_no_autocast

@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gp2.geometry import masked_mean, num_valid
-from gp2.losses.core import float32_no_autocast, prepare, zero_unless
+from gp2.geometry import num_valid
+from gp2.losses.core import float32_no_autocast, mean_valid, prepare, zero_unless
 from gp2.losses.gradient import multiscale_gradient
 
 
@@ -59,7 +59,7 @@ def ilnr_loss(
     target_hat = ilnr_normalise(p.target, p.valid, trim)
     regress = (target_hat - p.log_depth).abs()
     squash = (torch.tanh(target_hat / 100.0) - torch.tanh(p.log_depth / 100.0)).abs()
-    return zero_unless(p.enough, masked_mean(regress + squash, p.valid))
+    return zero_unless(p.enough, mean_valid(regress + squash, p.valid, p.count))
 
 
 @float32_no_autocast
@@ -158,7 +158,7 @@ def edge_ranking_loss(
     """
     p = prepare(prediction, target, mask, True, min_valid, pred_name="prediction")
     if image is None:
-        fill = masked_mean(torch.log(p.target), p.valid).view(-1, 1, 1, 1)
+        fill = mean_valid(torch.log(p.target), p.valid, p.count).view(-1, 1, 1, 1)
         guide = torch.where(p.valid, torch.log(p.target), fill)
     elif (
         image.ndim != 4

@@ -10,44 +10,53 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from gp2.geometry import masked_mean, masked_median, num_valid
-from gp2.losses.core import float32_no_autocast, prepare, zero_unless
+from gp2.losses.core import (
+    Prepared,
+    float32_no_autocast,
+    masked_median,
+    mean_valid,
+    prepare,
+    zero_unless,
+)
 from gp2.losses.gradient import multiscale_gradient
 
 
-def normalise_median_mad(x: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
+def normalise_median_mad(x: Tensor, valid: Tensor, count: Tensor, eps: float = 1e-6) -> Tensor:
     """``(x - median) / mean|x - median|`` per image over valid pixels (MAD floored by ``eps``)."""
-    median = masked_median(x, valid).view(-1, 1, 1, 1)
-    mad = masked_mean((x - median).abs(), valid).clamp(min=eps).view(-1, 1, 1, 1)
-    return (x - median) / mad
+    centred = x - masked_median(x, valid).view(-1, 1, 1, 1)
+    mad = mean_valid(centred.abs(), valid, count).clamp(min=eps).view(-1, 1, 1, 1)
+    return centred / mad
 
 
 def trimmed_abs_sum(residual: Tensor, valid: Tensor, trim: float) -> Tensor:
-    """Sum of the smallest ``floor((1 - trim) * M)`` values of ``|residual|`` per image, ``[B]``."""
-    inf = torch.full((), float("inf"), device=residual.device)
-    flat = torch.where(valid, residual.abs(), inf).flatten(1)
-    ordered = torch.sort(flat, dim=1).values
-    keep = torch.floor((1.0 - trim) * num_valid(valid).float()).long()
-    rank = torch.arange(flat.shape[1], device=flat.device)
-    return torch.where(rank.unsqueeze(0) < keep.unsqueeze(1), ordered, 0.0).sum(dim=1)
+    """Sum of the smallest ``floor((1 - trim) * M)`` values of ``|residual|`` per image, ``[B]``.
+
+    Computed as the full sum minus the largest ``M - keep`` (``topk``), about 2x faster than a
+    full sort of each image.
+    """
+    magnitude = residual.abs()
+    count = valid.sum(dim=(1, 2, 3))
+    drop = count - torch.floor((1.0 - trim) * count.float()).long()
+    flat = torch.where(valid, magnitude, float("-inf")).flatten(1)
+    largest = torch.topk(flat, int(drop.max()), dim=1, sorted=True).values
+    rank = torch.arange(largest.shape[1], device=flat.device).unsqueeze(0)
+    dropped = torch.where(rank < drop.unsqueeze(1), largest, 0.0).sum(dim=1)
+    return torch.where(valid, magnitude, 0.0).sum(dim=(1, 2, 3)) - dropped
 
 
 def midas_terms(
-    log_depth: Tensor,
-    disparity: Tensor,
-    valid: Tensor,
-    enough: Tensor,
-    trim: float = 0.2,
-    num_scales: int = 4,
+    p: Prepared, disparity: Tensor, trim: float = 0.2, num_scales: int = 4
 ) -> dict[str, Tensor]:
-    """``{"ssi": L_ssitrim, "grad": L_reg}`` on sanitised float32 maps, each ``[B]``."""
-    pred_hat = normalise_median_mad(torch.exp(-log_depth), valid)
-    target_hat = normalise_median_mad(disparity, valid)
-    residual = torch.where(valid, pred_hat - target_hat, 0.0)
-    count = num_valid(valid).clamp(min=1).float()
-    ssi = trimmed_abs_sum(residual, valid, trim) / (2.0 * count)
-    grad = multiscale_gradient(residual, valid, num_scales, step=1)
-    return {"ssi": zero_unless(enough, ssi), "grad": zero_unless(enough, grad)}
+    """``{"ssi": L_ssitrim, "grad": L_reg}`` on prepared inputs, each ``[B]``.
+
+    ``disparity`` is the sanitised target in disparity space; ``num_scales=0`` skips ``grad``.
+    """
+    pred_hat = normalise_median_mad(torch.exp(-p.log_depth), p.valid, p.count)
+    target_hat = normalise_median_mad(disparity, p.valid, p.count)
+    residual = torch.where(p.valid, pred_hat - target_hat, 0.0)
+    ssi = trimmed_abs_sum(residual, p.valid, trim) / (2.0 * p.count)
+    grad = multiscale_gradient(residual, p.valid, num_scales, step=1)
+    return {"ssi": zero_unless(p.enough, ssi), "grad": zero_unless(p.enough, grad)}
 
 
 @float32_no_autocast
@@ -67,7 +76,7 @@ def midas_ssi_loss(
         min_valid: images with fewer valid pixels give exactly 0.
     """
     p = prepare(log_depth, disparity, mask, False, min_valid, "disparity")
-    return midas_terms(p.log_depth, p.target, p.valid, p.enough, trim, 0)["ssi"]
+    return midas_terms(p, p.target, trim, 0)["ssi"]
 
 
 @float32_no_autocast
@@ -79,7 +88,7 @@ def midas_gradient_loss(
     Same arguments as :func:`midas_ssi_loss`; ``num_scales`` scales (4 in MiDaS).
     """
     p = prepare(log_depth, disparity, mask, False, min_valid, "disparity")
-    return midas_terms(p.log_depth, p.target, p.valid, p.enough, 0.0, num_scales)["grad"]
+    return midas_terms(p, p.target, 0.0, num_scales)["grad"]
 
 
 @float32_no_autocast
@@ -94,5 +103,5 @@ def midas_loss(
 ) -> Tensor:
     """The MiDaS objective ``L_ssitrim + alpha * L_reg`` per image ``[B]`` (alpha 0.5, K = 4)."""
     p = prepare(log_depth, disparity, mask, False, min_valid, "disparity")
-    terms = midas_terms(p.log_depth, p.target, p.valid, p.enough, trim, num_scales)
+    terms = midas_terms(p, p.target, trim, num_scales)
     return terms["ssi"] + alpha * terms["grad"]

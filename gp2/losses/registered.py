@@ -57,9 +57,17 @@ class Loss:
 
 
 def on_uts_rows(fn: Callable[..., Tensor], prediction, target, mask, is_uts, **kw) -> Tensor:
-    """A depth-target loss on the UTS rows only; other rows give exactly 0 with zero gradient."""
-    rows = mask & is_uts.view(-1, 1, 1, 1)
-    return torch.where(is_uts, fn(prediction, target, rows, **kw), 0.0)
+    """A depth-target loss on the UTS rows only; other rows give exactly 0 with zero gradient.
+
+    Only the UTS images are gathered and computed (no Python loop over the batch).
+    """
+    if bool(is_uts.all()):
+        return fn(prediction, target, mask, **kw)
+    if not bool(is_uts.any()):  # exact zeros that are still part of the graph
+        return torch.where(torch.zeros_like(mask), prediction.float(), 0.0).sum(dim=(1, 2, 3))
+    index = is_uts.nonzero().squeeze(1)
+    values = fn(*(x.index_select(0, index) for x in (prediction, target, mask)), **kw)
+    return values.new_zeros(prediction.shape[0]).index_copy(0, index, values)
 
 
 # --- GP² and its two halves ---------------------------------------------------------------------
@@ -106,7 +114,7 @@ def _midas(name: str, ssi_weight: float, alpha: float, trim: float, num_scales: 
     def terms(log_depth, target, mask, is_uts, image):
         p = prepare(log_depth, target, mask, is_uts, min_valid)
         scales = num_scales if alpha != 0 else 0
-        out = midas_terms(p.log_depth, disparity_target(p, is_uts), p.valid, p.enough, trim, scales)
+        out = midas_terms(p, disparity_target(p, is_uts), trim, scales)
         return {k: v for k, v in out.items() if (alpha if k == "grad" else ssi_weight) != 0}
 
     options = {"alpha": alpha, "trim": trim, "num_scales": num_scales, "min_valid": min_valid}

@@ -5,8 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from gp2.geometry import masked_mean
-from gp2.losses.core import float32_no_autocast, prepare, zero_unless
+from gp2.losses.core import float32_no_autocast, mean_valid, prepare, zero_unless
 
 
 @float32_no_autocast
@@ -36,8 +35,8 @@ def silog_loss(
     """
     p = prepare(log_depth, depth, mask, True, min_valid, "depth")
     g = p.log_depth - torch.log(p.target)
-    mean = masked_mean(g, p.valid)
+    mean = mean_valid(g, p.valid, p.count)
     # Centred form: the same value as mean(g^2) - mean(g)^2 but without the cancellation.
-    centred = masked_mean((g - mean.view(-1, 1, 1, 1)) ** 2, p.valid)
+    centred = mean_valid((g - mean.view(-1, 1, 1, 1)) ** 2, p.valid, p.count)
     loss = centred + (1.0 - variance_focus) * mean**2
     return zero_unless(p.enough, loss)
