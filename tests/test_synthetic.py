@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import runpy
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
+from gp2.data import build_dataset
 from gp2.data.synthetic import FAR_M, NEAR_M, render_scene, render_stereo, scene_config
 from gp2.geometry import unproject
 
@@ -127,3 +131,98 @@ def test_scene_knobs_change_diversity_and_are_checked():
         scene_config(textures=("velvet",))
     with pytest.raises(ValueError, match="kind"):
         render_scene(0, 8, 8, "underwater")
+
+
+# --- the synthetic adapter -------------------------------------------------------------------
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _make_synthetic():
+    return runpy.run_path(str(SCRIPTS / "make_synthetic.py"))["make_synthetic"]
+
+
+def _assert_same_sample(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        if isinstance(value, torch.Tensor):
+            assert value.dtype == b[key].dtype and torch.equal(value, b[key]), key
+        else:
+            assert value == b[key], key
+
+
+def test_procedural_samples_follow_the_contract():
+    ds = build_dataset("synthetic", None, "train", num=5, size=(24, 32), seed=3)
+    assert len(ds) == 5
+    s = ds[1]
+    assert s["id"] == "train_000001" and s["dataset"] == "synthetic"
+    assert s["supervision"] == "metric" and s["target_kind"] == "depth"
+    assert s["image"].shape == (3, 24, 32) and s["image"].dtype == torch.float32
+    assert s["target"].shape == s["mask"].shape == (1, 24, 32)
+    assert s["normals"].shape == (3, 24, 32) and s["plane_id"].dtype == torch.int64
+    assert s["intrinsics"].shape == (3, 3)
+    t = s["target"][s["mask"]]
+    assert t.min() > 0.1 and t.max() < 80
+    assert ds[0]["id"] == "train_000000"
+    _assert_same_sample(ds[1], s)
+
+
+def test_split_seeds_are_disjoint_and_ids_stable():
+    train = build_dataset("synthetic", None, "train", num=3000, seed=0)
+    test = build_dataset("synthetic", None, "test", num=3000, seed=0)
+    other = build_dataset("synthetic", None, "train", num=3000, seed=1)
+    seeds = [{r["seed"] for r in d.rows} for d in (train, test, other)]
+    assert not seeds[0] & seeds[1] and not seeds[0] & seeds[2] and not seeds[1] & seeds[2]
+    assert [r["id"] for r in test.rows[:2]] == ["test_000000", "test_000001"]
+    assert {r["kind"] for r in train.rows} == {"indoor", "outdoor"}
+
+
+def test_supervision_conversions():
+    uts = build_dataset("synthetic", None, "train", num=2, size=(16, 16), supervision="uts")
+    metric = build_dataset("synthetic", None, "train", num=2, size=(16, 16))
+    a, b = uts[0], metric[0]
+    assert a["supervision"] == "uts" and a["target_kind"] == "depth"
+    ratio = a["target"][a["mask"]] / b["target"][b["mask"]]
+    assert torch.allclose(ratio, ratio[0].expand_as(ratio), rtol=1e-5) and ratio[0] != 1
+    utss = build_dataset("synthetic", None, "train", num=2, size=(16, 16), supervision="utss")
+    assert utss[0]["target_kind"] == "disparity" and utss[0]["supervision"] == "utss"
+    mixed = build_dataset("synthetic", None, "train", num=10, size=(16, 16), uts_ratio=0.3)
+    kinds = [mixed[i]["supervision"] for i in range(len(mixed))]
+    assert kinds.count("uts") == 3 and kinds.count("utss") == 7
+
+
+def test_stereo_utss_samples_are_disparity_with_lr_check():
+    ds = build_dataset(
+        "synthetic", None, "train", num=2, size=(48, 64), supervision="utss", utss_source="stereo"
+    )
+    s = ds[0]
+    assert s["target_kind"] == "disparity" and s["supervision"] == "utss"
+    assert 0.2 < s["mask"].float().mean() < 1.0  # some pixels fail matching, most survive
+    part = build_dataset(
+        "synthetic", None, "train", num=4, size=(32, 32), uts_ratio=0.5, part="utss",
+        utss_source="stereo",
+    )  # fmt: skip
+    assert all(part[i]["target_kind"] == "disparity" for i in range(len(part)))
+
+
+def test_written_dataset_round_trips_and_equals_procedural(tmp_path):
+    options = {"num": 3, "size": (24, 32), "seed": 5, "kinds": ("indoor", "outdoor")}
+    path = _make_synthetic()(tmp_path, split="test", stereo=True, progress=False, **options)
+    assert path == tmp_path / "data_manifests" / "synthetic" / "test.txt"
+    assert (tmp_path / "test" / "depth" / "test_000001.pfm").is_file()
+    for extra in ({}, {"supervision": "utss", "utss_source": "stereo"}, {"supervision": "uts"}):
+        disk = build_dataset("synthetic", tmp_path, "test", **extra)
+        live = build_dataset("synthetic", None, "test", **options, **extra)
+        assert len(disk) == len(live) == 3
+        for i in range(3):
+            _assert_same_sample(disk[i], live[i])
+    sky = build_dataset("synthetic", tmp_path, "test")[1]  # outdoor: sky stored as inf, invalid
+    assert not sky["mask"].all()
+    with pytest.raises(ValueError, match="size"):
+        build_dataset("synthetic", tmp_path, "test", size=(32, 32))
+
+
+def test_stereo_source_without_right_views_is_refused(tmp_path):
+    _make_synthetic()(tmp_path, num=1, size=(16, 16), progress=False)
+    with pytest.raises(ValueError, match="--stereo"):
+        build_dataset("synthetic", tmp_path, "train", supervision="utss", utss_source="stereo")
