@@ -8,7 +8,9 @@ Input conventions shared by every loss in :mod:`gp2.losses`:
 
 - maps are ``[B,1,H,W]``, ``mask`` is bool of the same shape (True = valid);
 - invalid pixels may hold anything (0, negative, inf, NaN): they are replaced with
-  ``torch.where`` before any arithmetic, so they change neither the value nor the gradient;
+  ``torch.where`` before any arithmetic, so they change neither the value nor the gradient
+  (after that every invalid pixel holds a finite neutral value, so reductions may weight by
+  the float mask, which is 3x faster than ``where`` on CPU);
 - a depth target additionally counts as invalid where it is not finite or ``<= 0``; a
   disparity target where it is not finite;
 - an image with fewer than ``min_valid`` valid pixels gives exactly 0 with zero gradient;
@@ -37,6 +39,7 @@ class Prepared(NamedTuple):
     valid: Tensor  # [B,1,H,W] bool, False everywhere in images below min_valid
     enough: Tensor  # [B] bool, image has >= min_valid valid pixels
     count: Tensor  # [B] float32, number of valid pixels (at least 1, to divide by)
+    weight: Tensor  # [B,1,H,W] float32, 1 at valid pixels and 0 elsewhere
 
 
 def float32_no_autocast(fn: F) -> F:
@@ -108,16 +111,16 @@ def prepare(
     log_depth = torch.where(valid, log_depth, 0.0)
     target = torch.where(valid, target, 1.0)
     count = torch.where(enough, count, 0).clamp(min=1).float()
-    return Prepared(log_depth, target, valid, enough, count)
+    return Prepared(log_depth, target, valid, enough, count, valid.float())
 
 
-def mean_valid(x: Tensor, valid: Tensor, count: Tensor) -> Tensor:
-    """Mean of ``x`` over valid pixels per image, ``[B]``, given the (clamped) ``count``.
+def mean_valid(x: Tensor, p: Prepared) -> Tensor:
+    """Mean over the valid pixels of ``p`` per image, ``[B]``; ``x`` finite everywhere.
 
-    :func:`gp2.geometry.masked_mean` with the count computed once per loss: counting a bool
-    map is a full int64 copy, a visible share of a loss's time at 384x384.
+    :func:`gp2.geometry.masked_mean` for maps derived from sanitised inputs, with the count
+    computed once per loss (counting a bool map is a full int64 copy).
     """
-    return torch.where(valid, x, 0.0).sum(dim=(1, 2, 3)) / count
+    return (x * p.weight).sum(dim=(1, 2, 3)) / p.count
 
 
 def masked_median(x: Tensor, mask: Tensor) -> Tensor:
@@ -137,10 +140,10 @@ def zero_unless(enough: Tensor, per_image: Tensor) -> Tensor:
     return torch.where(enough, per_image, 0.0)
 
 
-def normalise_mean_std(x: Tensor, valid: Tensor, count: Tensor, eps: float) -> Tensor:
+def normalise_mean_std(x: Tensor, p: Prepared, eps: float) -> Tensor:
     """``(x - mean) / std`` per image over valid pixels (population std, floored by ``eps``)."""
-    centred = x - mean_valid(x, valid, count).view(-1, 1, 1, 1)
-    std = torch.sqrt(mean_valid(centred**2, valid, count) + eps**2)
+    centred = x - mean_valid(x, p).view(-1, 1, 1, 1)
+    std = torch.sqrt(mean_valid(centred**2, p) + eps**2)
     return centred / std.view(-1, 1, 1, 1)
 
 
@@ -151,14 +154,14 @@ def uts_term(p: Prepared) -> Tensor:
     """L_UTS on prepared inputs whose target is depth, ``[B]``."""
     residual = p.log_depth - torch.log(p.target)
     median = masked_median(residual, p.valid).view(-1, 1, 1, 1)
-    return zero_unless(p.enough, mean_valid((residual - median).abs(), p.valid, p.count))
+    return zero_unless(p.enough, mean_valid((residual - median).abs(), p))
 
 
 def utss_term(p: Prepared, disparity: Tensor, eps: float) -> Tensor:
     """L_UTSS on prepared inputs, ``disparity`` the sanitised target in disparity space, ``[B]``."""
-    pred_hat = normalise_mean_std(torch.exp(-p.log_depth), p.valid, p.count, eps)
-    target_hat = normalise_mean_std(disparity, p.valid, p.count, eps)
-    return zero_unless(p.enough, mean_valid((pred_hat - target_hat).abs(), p.valid, p.count))
+    pred_hat = normalise_mean_std(torch.exp(-p.log_depth), p, eps)
+    target_hat = normalise_mean_std(disparity, p, eps)
+    return zero_unless(p.enough, mean_valid((pred_hat - target_hat).abs(), p))
 
 
 def disparity_target(p: Prepared, is_uts: Tensor | bool) -> Tensor:

@@ -22,7 +22,7 @@ def multiscale_gradient(
     ``M_k`` is the number of valid pixels at scale ``k`` (a scale without any gives 0).
 
     Args:
-        residual: ``[B,1,H,W]``, finite at every pixel (sanitise invalid ones first).
+        residual: ``[B,1,H,W]``, finite at every pixel (sanitise invalid ones with a where).
         valid: bool ``[B,1,H,W]``.
         num_scales: number of scales ``K``.
         step: pixel distance of the difference (1: MiDaS, MegaDepth; 2: LeReS MSGIL).
@@ -34,8 +34,8 @@ def multiscale_gradient(
         dx = (r[..., step:] - r[..., :-step]).abs()
         dy = (r[..., step:, :] - r[..., :-step, :]).abs()
         mx, my = m[..., step:] & m[..., :-step], m[..., step:, :] & m[..., :-step, :]
-        summed = torch.where(mx, dx, 0.0).sum(dim=(1, 2, 3))
-        summed = summed + torch.where(my, dy, 0.0).sum(dim=(1, 2, 3))
+        # residual is finite everywhere, so weighting by the pair mask is exact (and fast)
+        summed = (dx * mx).sum(dim=(1, 2, 3)) + (dy * my).sum(dim=(1, 2, 3))
         count = m.sum(dim=(1, 2, 3))
         total = total + torch.where(count > 0, summed / count.clamp(min=1), 0.0)
     return total

@@ -59,7 +59,7 @@ def ilnr_loss(
     target_hat = ilnr_normalise(p.target, p.valid, trim)
     regress = (target_hat - p.log_depth).abs()
     squash = (torch.tanh(target_hat / 100.0) - torch.tanh(p.log_depth / 100.0)).abs()
-    return zero_unless(p.enough, mean_valid(regress + squash, p.valid, p.count))
+    return zero_unless(p.enough, mean_valid(regress + squash, p))
 
 
 @float32_no_autocast
@@ -111,7 +111,7 @@ def edge_guided_pairs(
     theta = angle.flatten(1).gather(1, anchors).unsqueeze(-1)
     row0, col0 = (anchors // w).unsqueeze(-1), (anchors % w).unsqueeze(-1)
     shape = (b, num_anchors, 4)
-    dist = torch.randint(2, 31, shape, generator=generator).to(guide)
+    dist = torch.randint(2, 31, shape, generator=generator, device=guide.device).to(guide)
     dist = dist * torch.tensor([-1.0, -1.0, 1.0, 1.0]).to(guide)
     rows = (row0 + torch.round(dist * torch.sin(theta)).long()).clamp(0, h - 1)
     cols = (col0 + torch.round(dist * torch.cos(theta)).long()).clamp(0, w - 1)
@@ -153,12 +153,12 @@ def edge_ranking_loss(
         image: optional RGB ``[B,3,H,W]`` that guides the edges.
         sigma: relative tolerance of an "equal" pair (0.03 in LeReS).
         num_anchors: edge anchors and random pairs per image (LeReS: the number of edge pixels).
-        generator: RNG for the sampling, for reproducible losses.
+        generator: RNG for the sampling (on the inputs' device), for reproducible losses.
         min_valid: images with fewer valid pixels give exactly 0.
     """
     p = prepare(prediction, target, mask, True, min_valid, pred_name="prediction")
     if image is None:
-        fill = mean_valid(torch.log(p.target), p.valid, p.count).view(-1, 1, 1, 1)
+        fill = mean_valid(torch.log(p.target), p).view(-1, 1, 1, 1)
         guide = torch.where(p.valid, torch.log(p.target), fill)
     elif (
         image.ndim != 4

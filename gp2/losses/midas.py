@@ -21,10 +21,10 @@ from gp2.losses.core import (
 from gp2.losses.gradient import multiscale_gradient
 
 
-def normalise_median_mad(x: Tensor, valid: Tensor, count: Tensor, eps: float = 1e-6) -> Tensor:
+def normalise_median_mad(x: Tensor, p: Prepared, eps: float = 1e-6) -> Tensor:
     """``(x - median) / mean|x - median|`` per image over valid pixels (MAD floored by ``eps``)."""
-    centred = x - masked_median(x, valid).view(-1, 1, 1, 1)
-    mad = mean_valid(centred.abs(), valid, count).clamp(min=eps).view(-1, 1, 1, 1)
+    centred = x - masked_median(x, p.valid).view(-1, 1, 1, 1)
+    mad = mean_valid(centred.abs(), p).clamp(min=eps).view(-1, 1, 1, 1)
     return centred / mad
 
 
@@ -41,7 +41,7 @@ def trimmed_abs_sum(residual: Tensor, valid: Tensor, trim: float) -> Tensor:
     largest = torch.topk(flat, int(drop.max()), dim=1, sorted=True).values
     rank = torch.arange(largest.shape[1], device=flat.device).unsqueeze(0)
     dropped = torch.where(rank < drop.unsqueeze(1), largest, 0.0).sum(dim=1)
-    return torch.where(valid, magnitude, 0.0).sum(dim=(1, 2, 3)) - dropped
+    return (magnitude * valid).sum(dim=(1, 2, 3)) - dropped
 
 
 def midas_terms(
@@ -51,9 +51,9 @@ def midas_terms(
 
     ``disparity`` is the sanitised target in disparity space; ``num_scales=0`` skips ``grad``.
     """
-    pred_hat = normalise_median_mad(torch.exp(-p.log_depth), p.valid, p.count)
-    target_hat = normalise_median_mad(disparity, p.valid, p.count)
-    residual = torch.where(p.valid, pred_hat - target_hat, 0.0)
+    pred_hat = normalise_median_mad(torch.exp(-p.log_depth), p)
+    target_hat = normalise_median_mad(disparity, p)
+    residual = (pred_hat - target_hat) * p.weight  # 0 at invalid pixels for the gradients
     ssi = trimmed_abs_sum(residual, p.valid, trim) / (2.0 * p.count)
     grad = multiscale_gradient(residual, p.valid, num_scales, step=1)
     return {"ssi": zero_unless(p.enough, ssi), "grad": zero_unless(p.enough, grad)}

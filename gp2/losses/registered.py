@@ -197,7 +197,14 @@ def _leres(
     min_valid: int,
 ) -> Loss:
     _raw_prediction(torch.zeros(()), prediction)  # a bad choice fails when the loss is built
-    generator = None if seed is None else torch.Generator().manual_seed(seed)
+    generators: dict[torch.device, torch.Generator] = {}  # one seeded stream per device
+
+    def generator_for(device: torch.device) -> torch.Generator | None:
+        if seed is None:
+            return None
+        if device not in generators:
+            generators[device] = torch.Generator(device).manual_seed(seed)
+        return generators[device]
 
     def terms(log_depth, target, mask, is_uts, image):
         p = _raw_prediction(log_depth, prediction)
@@ -212,7 +219,7 @@ def _leres(
             # Disparity rows rank -p against the disparity: the same depth order.
             signed = torch.where(is_uts.view(-1, 1, 1, 1), p, -p)
             out["ranking"] = leres.edge_ranking_loss(
-                signed, target, mask, image, sigma, num_anchors, generator, min_valid
+                signed, target, mask, image, sigma, num_anchors, generator_for(p.device), min_valid
             )
         return out
 

@@ -35,8 +35,8 @@ def silog_loss(
     """
     p = prepare(log_depth, depth, mask, True, min_valid, "depth")
     g = p.log_depth - torch.log(p.target)
-    mean = mean_valid(g, p.valid, p.count)
+    mean = mean_valid(g, p)
     # Centred form: the same value as mean(g^2) - mean(g)^2 but without the cancellation.
-    centred = mean_valid((g - mean.view(-1, 1, 1, 1)) ** 2, p.valid, p.count)
+    centred = mean_valid((g - mean.view(-1, 1, 1, 1)) ** 2, p)
     loss = centred + (1.0 - variance_focus) * mean**2
     return zero_unless(p.enough, loss)
