@@ -198,3 +198,28 @@ def test_pretrained_loads_local_timm_file_without_network(tmp_path, no_network):
     theirs = reference.state_dict()
     for key, value in model.backbone.state_dict().items():
         assert torch.equal(value, theirs[key]), key
+
+
+def test_max_pool5_is_the_5x5_pool():
+    from gp2.models.lrn import max_pool5
+
+    x = torch.randn(2, 3, 17, 23)
+    expected = torch.nn.functional.max_pool2d(x, 5, 1, 2)
+    assert torch.equal(max_pool5(x), expected)
+    assert torch.equal(max_pool5(x.contiguous(memory_format=torch.channels_last)), expected)
+
+
+@pytest.mark.parametrize("name", ["small_lrn", "lite0_lrn"])
+def test_optimize_for_inference_folds_bn_and_keeps_outputs(name):
+    from gp2.models.inference import optimize_for_inference
+
+    torch.manual_seed(0)
+    model = build_model(name)
+    model(torch.rand(2, 3, 64, 64))  # non-trivial BN statistics
+    model.eval()
+    fast = optimize_for_inference(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()), "original untouched"
+    image = torch.rand(1, 3, 64, 96)
+    with torch.inference_mode():
+        torch.testing.assert_close(fast(image), model(image), rtol=1e-4, atol=1e-5)

@@ -7,6 +7,8 @@ is upsampled bilinearly back to the input size in log space, as the official eva
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -91,3 +93,62 @@ def _as_batch(image_rgb: np.ndarray | Tensor) -> tuple[Tensor, bool]:
     if not image.is_floating_point():
         raise TypeError(f"image dtype must be uint8 or float, got {image.dtype}")
     return image.float(), batched
+
+
+def optimize_for_inference(model: nn.Module, channels_last: bool = True) -> nn.Module:
+    """An eval-mode copy of ``model`` for inference only: BN folded into the convs before it,
+    weights and activations in ``channels_last``. Same outputs up to float rounding.
+
+    Folding applies where a ``Conv2d`` child is registered directly before a ``BatchNorm2d``
+    child of the same module (timm EfficientNet blocks, gp2 ``ConvBN``/``ConvBNAct``); timm's
+    ``BatchNormAct2d`` keeps its activation. Do not train the copy: its BN layers are gone.
+    """
+    fast = copy.deepcopy(model).eval()
+    with torch.no_grad():
+        _fold_batchnorm(fast)
+    if channels_last:
+        fast = fast.to(memory_format=torch.channels_last)
+    if hasattr(fast, "channels_last"):
+        fast.channels_last = channels_last
+    return fast
+
+
+def _fold_batchnorm(module: nn.Module) -> None:
+    previous = None
+    for name, child in list(module.named_children()):
+        if _foldable(previous, child):
+            _fold_into(previous, child)
+            setattr(module, name, _activation_of(child))
+        else:
+            _fold_batchnorm(child)
+        previous = getattr(module, name)
+
+
+def _foldable(conv: nn.Module | None, bn: nn.Module) -> bool:
+    return (
+        isinstance(conv, nn.Conv2d)
+        and isinstance(bn, nn.BatchNorm2d)
+        and bn.track_running_stats
+        and bn.num_features == conv.out_channels
+    )
+
+
+def _fold_into(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:
+    """``bn(conv(x)) == conv'(x)`` with ``w' = w * g / sqrt(v + eps)``, ``b' = (b - m) * g /
+    sqrt(v + eps) + beta``."""
+    gain = bn.running_var.add(bn.eps).rsqrt()
+    if bn.affine:
+        gain = gain * bn.weight
+    bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+    new_bias = (bias - bn.running_mean) * gain + (bn.bias if bn.affine else 0.0)
+    conv.weight.mul_(gain.view(-1, 1, 1, 1).to(conv.weight.dtype))
+    conv.bias = nn.Parameter(new_bias.to(conv.weight.dtype))
+
+
+def _activation_of(bn: nn.Module) -> nn.Module:
+    """What is left of a BN module once its affine part is folded: timm's BatchNormAct2d keeps
+    its (drop, act) tail, a plain BN becomes the identity."""
+    act, drop = getattr(bn, "act", None), getattr(bn, "drop", None)
+    if act is None:
+        return nn.Identity()
+    return nn.Sequential(drop, act) if drop is not None else act

@@ -44,7 +44,7 @@ class CRPBlock(nn.Module):
         x = self.adapt(x)
         top = x
         for stage in self.stages:
-            top = stage(F.max_pool2d(top, kernel_size=5, stride=1, padding=2))
+            top = stage(max_pool5(top))
             x = x + top
         return x / (len(self.stages) + 1)
 
@@ -74,6 +74,13 @@ class LRNDecoder(nn.Module):
             x = _up2(self.fuse[level](x)) + features[level]
             x = self.crp[level](x)
         return _up2(self.head(x))
+
+
+def max_pool5(x: Tensor) -> Tensor:
+    """5x5 max-pool, stride 1, padding 2, as a 1x5 then a 5x1 pool: the same values (a max
+    over a box is a max of row maxima) at 10 instead of 25 comparisons per pixel."""
+    x = F.max_pool2d(x, kernel_size=(1, 5), stride=1, padding=(0, 2))
+    return F.max_pool2d(x, kernel_size=(5, 1), stride=1, padding=(2, 0))
 
 
 def _up2(x: Tensor) -> Tensor:
