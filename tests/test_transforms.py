@@ -13,6 +13,7 @@ from gp2.data.transforms import (
     Crop,
     HFlip,
     Pad,
+    RandomScaleCrop,
     Resize,
     build_eval_transform,
     build_train_transform,
@@ -77,9 +78,10 @@ def plane_residual(sample: dict, k: torch.Tensor | None = None, mirrored: bool =
 
 
 def is_mirrored(sample: dict) -> bool:
-    """Whether the source columns run right to left in the output."""
-    row = sample["source_u"][0, sample["source_u"].shape[1] // 2]
-    return bool(row[-1] < row[0])
+    """Whether the source columns run right to left in the output (valid pixels only)."""
+    valid = sample["mask"][0].numpy()
+    columns = np.broadcast_to(np.arange(valid.shape[1]), valid.shape)[valid]
+    return bool(np.corrcoef(columns, sample["source_u"][0].numpy()[valid])[0, 1] < 0)
 
 
 def test_intrinsics_follow_each_step_with_the_pixel_centre_convention():
@@ -96,16 +98,18 @@ def test_intrinsics_follow_each_step_with_the_pixel_centre_convention():
     torch.testing.assert_close(k, intrinsics(u0=49 - u0))
 
 
+def pipeline(fused: bool, target_interp: str, scale: tuple[float, float], crop, flip) -> Compose:
+    """Resize -> Pad -> Crop -> HFlip step by step, or with the fused RandomScaleCrop."""
+    if fused:
+        return Compose([RandomScaleCrop(crop, scale, None, target_interp), HFlip(flip)])
+    pad = (int(crop[0] * 1.2), int(crop[1] * 1.2))
+    return Compose([Resize(None, scale, target_interp), Pad(pad), Crop(crop), HFlip(flip)])
+
+
+@pytest.mark.parametrize("fused", [False, True])
 @pytest.mark.parametrize("seed", range(6))
-def test_mask_aware_linear_keeps_a_tilted_plane_planar(seed):
-    transform = Compose(
-        [
-            Resize(scale=(0.6, 1.7), target_interp="linear"),
-            Pad((120, 150)),
-            Crop((100, 120)),
-            HFlip(0.5),
-        ]
-    )
+def test_mask_aware_linear_keeps_a_tilted_plane_planar(seed, fused):
+    transform = pipeline(fused, "linear", (0.6, 1.7), (100, 120), 0.5)
     source = plane_sample(seed=seed, invalid_share=0.05)
     assert plane_residual(source) < 1e-5
     out = transform(source, np.random.default_rng(seed))
@@ -123,10 +127,11 @@ def test_the_plane_check_catches_a_half_pixel_error():
     assert plane_residual(out, naive) > 2e-4
 
 
+@pytest.mark.parametrize("fused", [False, True])
 @pytest.mark.parametrize("flip", [0.0, 1.0])
 @pytest.mark.parametrize("seed", range(4))
-def test_nearest_copies_the_source_pixel_the_updated_intrinsics_point_at(flip, seed):
-    transform = Compose([Resize(scale=(0.55, 1.8)), Pad((110, 140)), Crop((90, 130)), HFlip(flip)])
+def test_nearest_copies_the_source_pixel_the_updated_intrinsics_point_at(flip, seed, fused):
+    transform = pipeline(fused, "nearest", (0.55, 1.8), (90, 130), flip)
     source = plane_sample(seed=seed, invalid_share=0.2)
     out = transform(source, np.random.default_rng(seed))
     (fx, _, u0), (_, fy, v0) = source["intrinsics"].double()[:2].tolist()
@@ -207,6 +212,20 @@ def test_linear_target_needs_its_whole_support_valid():
     expected_invalid = (touches[:, None] & touches[None, :]) | outside[:, None] | outside[None, :]
     assert outside.sum() == 2 and expected_invalid.sum() > 4
     np.testing.assert_array_equal(~out["mask"][0].numpy(), expected_invalid)
+
+
+def test_color_jitter_is_brightness_then_contrast_then_saturation():
+    image = torch.rand(3, 9, 11) * 0.5 + 0.2  # no clamping needed
+    b, c, s = np.random.default_rng(4).uniform(0.7, 1.3, size=3)
+
+    def grey(x):
+        return 0.299 * x[0] + 0.587 * x[1] + 0.114 * x[2]
+
+    x = image * b
+    x = (x - grey(x).mean()) * c + grey(x).mean()
+    x = (x - grey(x)) * s + grey(x)
+    out = ColorJitter(0.3)({"image": image}, np.random.default_rng(4))["image"]
+    torch.testing.assert_close(out, x.clamp(0, 1))
 
 
 def test_color_jitter_changes_only_the_image():

@@ -14,6 +14,7 @@ import random
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 
@@ -49,6 +50,13 @@ def seed_worker(worker_id: int, seed: int, rank: int) -> None:
     np.random.seed(int(state[0]))
     random.seed(int(state[1]))
     torch.manual_seed(int(state[0]) << 32 | int(state[1]))
+
+
+def init_worker(worker_id: int, seed: int, rank: int) -> None:
+    """Worker start-up: seeds (:func:`seed_worker`) and one OpenCV thread per worker, so that
+    many workers do not oversubscribe the cores (torch already uses one thread in workers)."""
+    seed_worker(worker_id, seed, rank)
+    cv2.setNumThreads(1)
 
 
 class TrainLoader:
@@ -139,7 +147,7 @@ def build_train_loader(
     }
     if num_workers > 0:
         options.update(
-            worker_init_fn=functools.partial(seed_worker, seed=seed, rank=rank),
+            worker_init_fn=functools.partial(init_worker, seed=seed, rank=rank),
             persistent_workers=persistent_workers,
             prefetch_factor=prefetch_factor,
         )

@@ -45,6 +45,7 @@ SPATIAL_KEYS: dict[str, tuple[str, float]] = {
     "plane_id": ("nearest", -1.0),
 }
 TARGET_INTERPS = ("nearest", "linear")
+GREY_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma of RGB
 _FULL_SUPPORT = 1.0 - 1e-4  # interpolated mask at or above this: no invalid pixel took part
 
 
@@ -91,13 +92,15 @@ def _update_intrinsics(sample: dict[str, Any], affine: np.ndarray, mirror: bool 
 
 
 def _resize_planes(array: np.ndarray, size_hw: tuple[int, int], interp: int) -> np.ndarray:
-    """cv2.resize of each [H,W] plane of a [C,H,W] array (no HWC round trip)."""
+    """cv2.resize of each [H,W] plane of a [C,H,W] array (no HWC round trip). Planes may be
+    row-strided views (a crop): cv2 reads them in place."""
     height, width = size_hw
-    planes = [
-        cv2.resize(np.ascontiguousarray(plane), (width, height), interpolation=interp)
-        for plane in array
-    ]
-    return np.stack(planes).reshape(array.shape[0], height, width)
+    out = np.empty((array.shape[0], height, width), dtype=array.dtype)
+    for plane, dst in zip(array, out):
+        if plane.strides[-1] != plane.itemsize:
+            plane = np.ascontiguousarray(plane)
+        cv2.resize(plane, (width, height), dst=dst, interpolation=interp)
+    return out
 
 
 def _resize_nearest(x: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
@@ -177,7 +180,8 @@ def resize_sample(
 
 
 def crop_sample(sample: dict[str, Any], top: int, left: int, height: int, width: int) -> dict:
-    """The window ``[top:top+height, left:left+width]`` of every map; it must lie inside."""
+    """The window ``[top:top+height, left:left+width]`` of every map (views of the input);
+    it must lie inside."""
     full_h, full_w = _size(sample)
     if top < 0 or left < 0 or top + height > full_h or left + width > full_w:
         raise ValueError(
@@ -186,7 +190,7 @@ def crop_sample(sample: dict[str, Any], top: int, left: int, height: int, width:
         )
     out = dict(sample)
     for key, value, _, _ in _spatial_items(sample):
-        out[key] = value[:, top : top + height, left : left + width].contiguous()
+        out[key] = value[:, top : top + height, left : left + width]  # a view: no copy
     _update_intrinsics(out, np.array([[1.0, 0, -left], [0, 1.0, -top], [0, 0, 1.0]]))
     return out
 
@@ -299,6 +303,36 @@ class Crop:
 
 
 @dataclass(frozen=True)
+class RandomScaleCrop:
+    """Resize (shorter side, then a random zoom), pad and random-crop to ``size`` in one resample.
+
+    The zoom ``z = (shorter_side / min(H, W) if shorter_side else 1) * U(scale)`` fixes a
+    source window of ``round(size / z)`` pixels; the window is padded (if the image is
+    smaller) and placed uniformly at random, cropped, and resized to exactly ``size``. The
+    same distribution as ``Resize -> Pad -> Crop`` up to rounding, but only the ``size``
+    output is resampled, not the whole zoomed image.
+    """
+
+    size: tuple[int, int]
+    scale: tuple[float, float] = (1.0, 1.0)
+    shorter_side: int | None = None
+    target_interp: str = "nearest"
+
+    def __post_init__(self) -> None:
+        Resize(self.shorter_side, self.scale, self.target_interp)  # same validation
+
+    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        height, width = _size(sample)
+        zoom = self.shorter_side / min(height, width) if self.shorter_side else 1.0
+        low, high = self.scale
+        zoom *= float(rng.uniform(low, high)) if high > low else low
+        window = (max(1, round(self.size[0] / zoom)), max(1, round(self.size[1] / zoom)))
+        sample = Pad(window)(sample, rng)
+        sample = Crop(window)(sample, rng)
+        return resize_sample(sample, self.size, self.target_interp)
+
+
+@dataclass(frozen=True)
 class HFlip:
     """Horizontal flip with probability ``p``."""
 
@@ -323,13 +357,17 @@ class ColorJitter:
 
     def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
         s = self.strength
-        brightness, contrast, saturation = rng.uniform(1.0 - s, 1.0 + s, size=3)
-        image = sample["image"] * float(brightness)
-        grey = 0.299 * image[0] + 0.587 * image[1] + 0.114 * image[2]
-        image = (image - grey.mean()) * float(contrast) + grey.mean()
-        grey = 0.299 * image[0] + 0.587 * image[1] + 0.114 * image[2]
-        image = (image - grey) * float(saturation) + grey
-        return {**sample, "image": image.clamp_(0.0, 1.0)}
+        b, c, sat = (float(f) for f in rng.uniform(1.0 - s, 1.0 + s, size=3))
+        image = sample["image"]
+        # brightness x*b, contrast (x - m)*c + m (m: mean grey), saturation (x - g)*sat + g
+        # (g: grey of x) fold into one colour matrix: x' = sat*c*b x + (1-sat)*c*b g + (1-c)*b m.
+        weights = torch.tensor(GREY_WEIGHTS, dtype=image.dtype)
+        mean_grey = float(weights @ image.reshape(3, -1).mean(dim=1))
+        matrix = torch.eye(3, dtype=image.dtype) * (sat * c * b)
+        matrix += ((1.0 - sat) * c * b) * weights.expand(3, 3)
+        offset = torch.full((3, 1), (1.0 - c) * b * mean_grey, dtype=image.dtype)
+        out = torch.addmm(offset, matrix, image.reshape(3, -1)).reshape(image.shape)
+        return {**sample, "image": out.clamp_(0.0, 1.0)}
 
 
 class Compose:
@@ -372,7 +410,8 @@ def build_train_transform(
     resize_shorter: int | None = None,
     target_interp: str = "nearest",
 ) -> Compose:
-    """The training augmentation: resize (+ jitter), pad, random crop, flip, colour jitter.
+    """The training augmentation: resize (+ jitter), pad and random crop (fused, see
+    :class:`RandomScaleCrop`), horizontal flip, colour jitter.
 
     Args:
         crop_size: output (height, width) in pixels; every sample comes out this size.
@@ -382,11 +421,9 @@ def build_train_transform(
         resize_shorter: bring the shorter side to this many pixels first (None: keep).
         target_interp: ``"nearest"`` or mask-aware ``"linear"`` for the target (module doc).
     """
-    crop = _pair(crop_size)
-    steps: list[Callable] = []
-    if resize_shorter is not None or tuple(scale_jitter) != (1.0, 1.0):
-        steps.append(Resize(resize_shorter, tuple(scale_jitter), target_interp))
-    steps += [Pad(crop), Crop(crop)]
+    steps: list[Callable] = [
+        RandomScaleCrop(_pair(crop_size), tuple(scale_jitter), resize_shorter, target_interp)
+    ]
     if hflip > 0:
         steps.append(HFlip(hflip))
     if color_jitter > 0:
