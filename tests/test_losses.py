@@ -313,3 +313,14 @@ def test_registered_terms_match_the_functions():
     total, terms = build_loss("leres", seed=0)(l, d, m, u)
     assert set(terms) == {"ilnr", "ranking"}
     assert torch.allclose(total, terms["ilnr"] + terms["ranking"])
+
+
+def test_package_docstring_example_runs():
+    import re
+    import textwrap
+
+    blocks = re.findall(r"::\n\n((?:    .*\n|\n)+)", losses.__doc__)
+    scope: dict = {}
+    exec("\n".join(textwrap.dedent(b) for b in blocks), scope)  # noqa: S102
+    assert scope["loss"].ndim == 0 and torch.isfinite(scope["loss"])
+    assert set(scope["terms"]) == {"uts", "utss"}

@@ -5,22 +5,24 @@ valid pixels only, in float32 even under autocast, and returns a per-image ``Ten
 :func:`reduce_batch` averages it over images with enough valid pixels. Invalid pixels may hold
 anything (0, inf, NaN). Spaces: ``log_depth`` is the natural log of depth, ``disparity = 1/depth``.
 
-Use the GP² loss in your own model::
+Use the GP² loss in your own model (runs as is)::
 
     import torch
-    from gp2.losses import gp2_loss, reduce_batch
+    from gp2.losses import build_loss, gp2_loss, reduce_batch
 
-    log_depth = model(image)                      # [B,1,H,W], natural-log depth
-    # target: depth (any scale) on UTS rows, disparity (any scale and shift) on the others
-    per_image = gp2_loss(log_depth, target, mask, is_uts)   # mask bool [B,1,H,W], is_uts bool [B]
-    loss = reduce_batch(per_image, mask)          # scalar, 0 if no image has >= 10 valid pixels
+    model = torch.nn.Conv2d(3, 1, 3, padding=1)        # any net whose output is log-depth
+    image = torch.rand(4, 3, 64, 64)
+    target = torch.rand(4, 1, 64, 64) + 0.5            # depth on UTS rows, disparity elsewhere
+    mask = target > 0.6                                # bool [B,1,H,W], True = valid pixel
+    is_uts = torch.tensor([True, True, False, False])  # UTS/metric rows vs UTSS (stereo) rows
+    per_image = gp2_loss(model(image), target, mask, is_uts)   # [B]
+    loss = reduce_batch(per_image, mask)               # mean over images with >= 10 valid px
     loss.backward()
 
-Or by name, with each term for logging::
+By name, with each term for logging (``loss_names()`` lists them)::
 
-    from gp2.losses import build_loss
-    loss_fn = build_loss("gp2")                   # see loss_names()
-    per_image, terms = loss_fn(log_depth, target, mask, is_uts)   # terms: {"uts": [B], "utss": [B]}
+    loss_fn = build_loss("gp2")
+    per_image, terms = loss_fn(model(image), target, mask, is_uts)  # {"uts": [B], "utss": [B]}
 """
 
 from __future__ import annotations

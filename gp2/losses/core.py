@@ -230,30 +230,29 @@ def gp2_terms(
     p = prepare(log_depth, target, mask, is_uts, min_valid)
     out = {}
     if "uts" in names:
-        out["uts"] = on_rows(uts_term, p, is_uts)
+        out["uts"] = on_rows(lambda *fields: uts_term(Prepared(*fields)), is_uts, *p)
     if "utss" in names:
         out["utss"] = utss_term(p, disparity_target(p, is_uts), eps)
     return out
 
 
-def select_rows(p: Prepared, index: Tensor) -> Prepared:
-    """The images ``index`` of prepared inputs (a gather, not a Python loop)."""
-    return Prepared(*(x.index_select(0, index) for x in p))
+def on_rows(fn: Callable[..., Tensor], rows: Tensor, *maps: Tensor, **kwargs) -> Tensor:
+    """``fn(*maps, **kwargs)`` on the images where ``rows`` (bool ``[B]``), exact 0 elsewhere.
 
-
-def on_rows(term: Callable[[Prepared], Tensor], p: Prepared, rows: Tensor) -> Tensor:
-    """``term`` evaluated on the images where ``rows`` (bool ``[B]``) only, exact 0 elsewhere.
-
-    Only those images are computed, so a depth-space term costs nothing on UTSS rows and never
-    takes the log of a disparity (a NaN there would poison the gradient even behind a where).
+    Only those images are gathered and computed (``index_select``, no Python loop), so a
+    depth-space term costs nothing on UTSS rows and never takes the log of a disparity (a NaN
+    there would poison the gradient even behind a ``where``). ``maps[0]`` is the prediction.
     """
     if bool(rows.all()):
-        return term(p)
-    if not bool(rows.any()):  # still part of the graph, so backward() works on any batch
-        return torch.where(torch.zeros_like(p.valid), p.log_depth, 0.0).sum(dim=(1, 2, 3))
+        return fn(*maps, **kwargs)
+    if not bool(rows.any()):  # exact zeros that are still part of the graph
+        pred = maps[0]
+        return torch.where(torch.zeros_like(pred, dtype=torch.bool), pred.float(), 0.0).sum(
+            dim=tuple(range(1, pred.ndim))
+        )
     index = rows.nonzero().squeeze(1)
-    values = term(select_rows(p, index))
-    return torch.zeros_like(p.count).index_copy(0, index, values)
+    values = fn(*(x.index_select(0, index) for x in maps), **kwargs)
+    return values.new_zeros(rows.shape[0]).index_copy(0, index, values)
 
 
 @float32_no_autocast

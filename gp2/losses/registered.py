@@ -16,7 +16,14 @@ import torch
 from torch import Tensor
 
 from gp2.losses import leres
-from gp2.losses.core import check_inputs, check_is_uts, disparity_target, gp2_terms, prepare
+from gp2.losses.core import (
+    check_inputs,
+    check_is_uts,
+    disparity_target,
+    gp2_terms,
+    on_rows,
+    prepare,
+)
 from gp2.losses.gradient import megadepth_gradient_loss
 from gp2.losses.midas import midas_terms
 from gp2.losses.silog import silog_loss
@@ -54,20 +61,6 @@ class Loss:
 
     def __repr__(self) -> str:
         return f"Loss({self.name!r}, weights={self.weights})"
-
-
-def on_uts_rows(fn: Callable[..., Tensor], prediction, target, mask, is_uts, **kw) -> Tensor:
-    """A depth-target loss on the UTS rows only; other rows give exactly 0 with zero gradient.
-
-    Only the UTS images are gathered and computed (no Python loop over the batch).
-    """
-    if bool(is_uts.all()):
-        return fn(prediction, target, mask, **kw)
-    if not bool(is_uts.any()):  # exact zeros that are still part of the graph
-        return torch.where(torch.zeros_like(mask), prediction.float(), 0.0).sum(dim=(1, 2, 3))
-    index = is_uts.nonzero().squeeze(1)
-    values = fn(*(x.index_select(0, index) for x in (prediction, target, mask)), **kw)
-    return values.new_zeros(prediction.shape[0]).index_copy(0, index, values)
 
 
 # --- GP² and its two halves ---------------------------------------------------------------------
@@ -144,7 +137,7 @@ def build_midas_grad(num_scales: int = 4, min_valid: int = 10) -> Loss:
 
 def _uts_rows_loss(name: str, fn: Callable[..., Tensor], options: dict) -> Loss:
     def terms(log_depth, target, mask, is_uts, image):
-        return {name: on_uts_rows(fn, log_depth, target, mask, is_uts, **options)}
+        return {name: on_rows(fn, is_uts, log_depth, target, mask, **options)}
 
     return Loss(name, terms, {name: 1.0}, **options)
 
@@ -210,11 +203,9 @@ def _leres(
         p = _raw_prediction(log_depth, prediction)
         out = {}
         if weights["ilnr"]:
-            out["ilnr"] = on_uts_rows(leres.ilnr_loss, p, target, mask, is_uts, min_valid=min_valid)
+            out["ilnr"] = on_rows(leres.ilnr_loss, is_uts, p, target, mask, min_valid=min_valid)
         if weights["msgil"]:
-            out["msgil"] = on_uts_rows(
-                leres.msgil_loss, p, target, mask, is_uts, min_valid=min_valid
-            )
+            out["msgil"] = on_rows(leres.msgil_loss, is_uts, p, target, mask, min_valid=min_valid)
         if weights["ranking"]:
             # Disparity rows rank -p against the disparity: the same depth order.
             signed = torch.where(is_uts.view(-1, 1, 1, 1), p, -p)
