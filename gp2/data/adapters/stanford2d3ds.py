@@ -6,8 +6,9 @@ As distributed (dataset_formats.md §14), per area (``area_1`` ... ``area_5a``, 
     area_X/data/depth/camera_<...>_domain_depth.png     uint16, 1/512 m (z-depth), 65535 = missing
     area_X/data/pose/camera_<...>_domain_pose.json      ``camera_k_matrix`` (3x3 K, pixels)
 
-Split ``test`` is area 5 (5a and 5b, or a single ``area_5``) as fold 1 evaluates; ``train`` is
-areas 1, 2, 3, 4 and 6. The panoramas (``pano/``, ray distance) are not used.
+Split ``test`` is area 5 (``area_5a`` + ``area_5b`` as shipped, or one merged ``area_5``), as
+fold 1 evaluates; ``train`` is areas 1, 2, 3, 4 and 6. The panoramas (``pano/``, ray distance)
+are not used.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from gp2.registry import DATASETS
 DEPTH_M_PER_UNIT = 1.0 / 512.0
 MISSING = 65535
 SPLIT_AREAS = {"test": ("5",), "train": ("1", "2", "3", "4", "6")}
+AREA_PARTS = {"5": ("area_5a", "area_5b")}  # unless extracted into a single area_5
 DOMAINS = {"image": ("rgb", ".png"), "depth": ("depth", ".png"), "pose": ("pose", ".json")}
 
 
@@ -34,8 +36,12 @@ def split_areas(root: Path, split: str) -> tuple[list[Path], list[str]]:
     for number in SPLIT_AREAS[split]:
         folders = sorted(p for p in root.glob(f"area_{number}*") if (p / "data").is_dir())
         found += folders
+        names = {p.name for p in folders}
         if not folders:
             absent.append(f"{root}/area_{number}*/data (area {number})")
+        elif number in AREA_PARTS and f"area_{number}" not in names:
+            # Area 5 ships in two archives; one alone is half the test set.
+            absent += [f"{root / part}/data" for part in AREA_PARTS[number] if part not in names]
     return found, absent
 
 
