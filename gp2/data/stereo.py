@@ -117,11 +117,12 @@ def keep_image(
     valid: np.ndarray,
     min_valid_fraction: float = 0.8,
     min_range_px: float = 8.0,
-    range_percentiles: tuple[float, float] = (1.0, 99.0),
+    range_percentiles: tuple[float, float] = (0.0, 100.0),
 ) -> tuple[bool, str]:
     """The paper's filter: keep when more than ``min_valid_fraction`` of the pixels are valid
-    and the disparity range (between ``range_percentiles`` of the valid pixels, so that a few
-    outliers do not count) exceeds ``min_range_px``. Returns ``(keep, reason)``."""
+    and the disparity range of the valid pixels (max - min; narrow ``range_percentiles``, e.g.
+    ``(1, 99)``, to ignore a few outliers) exceeds ``min_range_px``. Returns ``(keep, reason)``
+    where ``reason`` is ``"kept"`` or starts with the rejection category."""
     fraction = float(np.mean(valid)) if valid.size else 0.0
     if not valid.any():
         return False, "no valid disparity"
