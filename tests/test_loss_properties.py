@@ -127,3 +127,21 @@ def test_junk_in_masked_pixels_changes_nothing(batch, name, junk_pred, junk_targ
     assert torch.equal(grad, clean_grad)
     assert torch.isfinite(grad).all() and torch.isfinite(total).all()
     assert torch.all(grad[~m] == 0)
+
+
+@FEW
+@given(batches())
+def test_gradient_equals_the_brute_force_reference_gradient(batch):
+    l, d, m, is_uts = batch
+    # Away from a perfect prediction: with tied residuals the median's subgradient may pick
+    # any of the tied pixels, so two correct implementations could differ there.
+    l = l + 0.3 * torch.randn(l.shape, generator=torch.Generator().manual_seed(l.numel()))
+    target = torch.where(is_uts.view(-1, 1, 1, 1), d, 1.0 / d + 0.5)
+    enough = m.flatten(1).sum(1) >= 10
+    x = l.clone().requires_grad_(True)
+    losses.gp2_loss(x, target, m, is_uts).sum().backward()
+    y = l.clone().requires_grad_(True)
+    ref = per_image(ref_gp2, y, target, m, flags=is_uts)
+    torch.where(enough, ref, 0.0).sum().backward()
+    assert torch.isfinite(x.grad).all()
+    assert torch.allclose(x.grad, y.grad, atol=1e-5)
