@@ -194,3 +194,23 @@ def _manifest(root: Path, name: str) -> Path:
     return write_manifest(
         root / "data_manifests" / name / "train.txt", name, "train", adapter.columns, rows
     )
+
+
+def test_ibims_raw_masks_are_read_at_their_bit_depth(tmp_path):
+    from gp2.data.io import write_png_uint16
+
+    truth = write_fixture("ibims1", tmp_path, release="raw")
+    sample_id = truth["ids"][0]
+    mask_png = tmp_path / "ibims1_core_raw" / "mask_transp" / f"{sample_id}.png"
+    written = np.ones(truth["mask"][sample_id].shape, np.uint16)
+    written[-3:, -4:] = 0
+    write_png_uint16(mask_png, written)  # 0/1 in 16 bits: a grey-scale decode gives all 0
+    sample = build_dataset("ibims1", tmp_path, "test")[truth["ids"].index(sample_id)]
+    assert np.array_equal(sample["mask"][0].numpy(), truth["mask"][sample_id])
+
+
+def test_corrupt_index_file_is_reported_not_raised(tmp_path):
+    write_fixture("nyu", tmp_path)
+    (tmp_path / "splits.mat").write_bytes(b"MATLAB 5.0 MAT-file, truncated")
+    report = DATASETS.get("nyu").missing_report(tmp_path, "test")
+    assert report.found == 0 and "splits.mat" in str(report) and not report.complete

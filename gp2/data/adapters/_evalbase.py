@@ -104,7 +104,10 @@ class EvalDepthDataset(DepthDataset):
         if not root.is_dir():
             survey = Survey(missing=[f"{root} (the dataset root is not a folder)"])
         else:
-            survey = cls.survey(root, split)
+            try:
+                survey = cls.survey(root, split)
+            except SampleReadError as err:  # e.g. a corrupt index file: report, don't crash
+                survey = Survey(missing=[str(err)])
         expected = cls.expected_counts.get(split)
         missing = list(survey.missing)
         unaccounted = (expected or 0) - len(survey.rows)

@@ -18,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, ClassVar
 
+import cv2
 import numpy as np
 import scipy.io
 
@@ -29,7 +30,7 @@ from gp2.data.adapters._evalbase import (
     relative,
     uint8_rgb,
 )
-from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint8, read_png_uint16
+from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
 
 MAT_DIR, RAW_DIR = "ibims1_core_mat", "ibims1_core_raw"
@@ -128,14 +129,26 @@ def _read_mat(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     return image, depth, usable[0] & usable[1], intrinsics
 
 
+def read_usable(path: Path, shape: tuple[int, ...]) -> np.ndarray:
+    """A mask PNG of the raw release as bool (non-zero = usable), at its stored bit depth.
+
+    Read unchanged: a grey-scale decode would turn a 16-bit mask of 0/1 into all zeros.
+    """
+
+    def decode() -> np.ndarray:
+        mask = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if mask is None:
+            raise ValueError("not a decodable image (corrupt or truncated?)")
+        return mask if mask.ndim == 2 else mask.max(axis=2)
+
+    return check_shape(path, guarded(path, "mask PNG", decode), shape, "mask") != 0
+
+
 def _read_raw(paths: dict[str, Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     depth = read_png_uint16(paths["depth"]).astype(np.float32) * np.float32(RAW_DEPTH_M_PER_UNIT)
     image = read_image_rgb(paths["image"])
     check_shape(paths["image"], image, (*depth.shape, 3), "rgb")
-    usable = [
-        check_shape(paths[m], read_png_uint8(paths[m]), depth.shape, m) != 0
-        for m in ("mask_invalid", "mask_transp")
-    ]
+    usable = [read_usable(paths[m], depth.shape) for m in ("mask_invalid", "mask_transp")]
     calib = paths["calib"]
     intrinsics = guarded(
         calib, "K (3x3, comma-separated)", lambda: np.loadtxt(calib, delimiter=",")
