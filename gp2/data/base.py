@@ -110,6 +110,10 @@ class DepthDataset(torch.utils.data.Dataset):
         return len(self.indices)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
+        # IndexError past the end keeps ``for sample in dataset`` finite.
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"{self.name}: index {index} out of range for {len(self)} samples")
+        index %= len(self)
         return self.get(index, np.random.default_rng(stable_seed(self.name, self.seed, index)))
 
     def get(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
