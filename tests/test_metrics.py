@@ -82,3 +82,28 @@ def test_mean_over_images_skips_images_with_too_few_pixels():
 def test_registry_miss_lists_metrics():
     with pytest.raises(KeyError, match="delta1_err"):
         METRICS.get("delta1")
+
+
+def test_shared_terms_path_equals_each_registered_metric_and_a_numpy_reference():
+    import numpy as np
+
+    g = torch.Generator().manual_seed(1)
+    gt = torch.rand(2, 1, 6, 7, generator=g) * 4 + 0.5
+    pred = gt * torch.exp(0.3 * torch.randn(2, 1, 6, 7, generator=g))
+    mask = torch.rand(2, 1, 6, 7, generator=g) > 0.3
+    together = metrics.depth_metrics(pred, gt, mask)
+    for name in metrics.DEPTH_METRICS:
+        assert torch.allclose(together[name], METRICS.get(name)(pred, gt, mask)), name
+    for b in range(2):
+        d, t = pred[b][mask[b]].double().numpy(), gt[b][mask[b]].double().numpy()
+        ratio = np.maximum(d / t, t / d)
+        e = np.log(d) - np.log(t)
+        reference = {
+            "rel": np.mean(np.abs(d - t) / t),
+            "rmse": np.sqrt(np.mean((d - t) ** 2)),
+            "log10": np.mean(np.abs(np.log10(d) - np.log10(t))),
+            "delta2_err": np.mean(ratio > 1.25**2),
+            "silog": np.sqrt(np.mean(e**2) - np.mean(e) ** 2),
+        }
+        for name, value in reference.items():
+            assert together[name][b].item() == pytest.approx(value, rel=1e-4), name

@@ -2,9 +2,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from gp2 import geometry
 from gp2.evaluation import PROTOCOLS, get_protocol, score_prediction
 from gp2.evaluation.evaluator import prepare_sample
-from gp2.evaluation.protocols import crop_sample, valid_mask
+from gp2.evaluation.protocols import crop_sample, log_median_shift, valid_mask
 
 
 def _scene(seed=0, h=24, w=32, cap=10.0):
@@ -114,3 +115,13 @@ def test_point_metrics_under_synthetic_protocol():
     assert row["uts_point_rmse"] == pytest.approx(0, abs=1e-4)
     row = _score(torch.log(depth) + 0.1 * torch.randn(1, 24, 32), "log_depth", "synthetic")
     assert row["uts_point_rmse"] > 0.01 and row["uts_point_rel"] > 0.01
+
+
+def test_log_median_shift_equals_geometry_align_log_median():
+    g = torch.Generator().manual_seed(3)
+    log_pred = torch.randn(3, 1, 9, 11, generator=g)
+    depth = torch.rand(3, 1, 9, 11, generator=g) + 0.1
+    valid = torch.rand(3, 1, 9, 11, generator=g) > 0.4
+    valid[2] = False  # an image without valid pixels
+    got = log_median_shift(log_pred, depth, valid)
+    assert torch.equal(got, geometry.align_log_median(log_pred, depth, valid))

@@ -14,6 +14,7 @@ images with more than ``MIN_VALID_PIXELS`` valid pixels.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -36,75 +37,125 @@ DEPTH_METRICS = (
 POINT_METRICS = ("point_rmse", "point_rel")
 
 
-def _valid(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+@dataclass(frozen=True)
+class DepthTerms:
+    """What every depth metric is made of, computed once per (prediction, GT) pair.
+
+    ``diff = d - d*`` and ``log_ratio = log d - log d*`` are exactly 0 at invalid pixels (both
+    depths are replaced by 1 there first), so a per-image mean is a plain sum over ``count``.
+    """
+
+    valid: Tensor
+    count: Tensor
+    depth_gt: Tensor
+    diff: Tensor
+    log_ratio: Tensor
+
+    def mean(self, x: Tensor) -> Tensor:
+        """Per-image mean ``[B]`` of a map that is 0 (or False) at invalid pixels."""
+        if x.dtype == torch.bool:
+            return torch.count_nonzero(x, dim=(1, 2, 3)).to(self.count.dtype) / self.count
+        return x.sum(dim=(1, 2, 3)) / self.count
+
+
+def depth_terms(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> DepthTerms:
+    """The shared terms over ``mask`` and finite, positive depths on both sides."""
     check_map_and_mask(depth_pred, mask, "depth_pred")
     check_map_and_mask(depth_gt, mask, "depth_gt")
-    return mask & (depth_gt > 0) & (depth_pred > 0) & depth_gt.isfinite() & depth_pred.isfinite()
+    inf = float("inf")  # x > 0 & x < inf is False for NaN too: isfinite without its extra passes
+    valid = mask & (depth_gt > 0) & (depth_gt < inf) & (depth_pred > 0) & (depth_pred < inf)
+    one = torch.ones((), dtype=depth_pred.dtype, device=depth_pred.device)
+    # torch.where *before* log/division: no NaN or inf is ever created at invalid pixels.
+    pred, gt = torch.where(valid, depth_pred, one), torch.where(valid, depth_gt, one)
+    count = num_valid(valid).clamp(min=1).to(depth_pred.dtype)
+    return DepthTerms(valid, count, gt, pred - gt, torch.log(pred) - torch.log(gt))
 
 
-def _safe(x: Tensor, valid: Tensor, fill: float = 1.0) -> Tensor:
-    # Replace invalid pixels *before* log/division so no NaN or inf is ever created there.
-    return torch.where(valid, x, torch.full((), fill, dtype=x.dtype, device=x.device))
+def _rel(t: DepthTerms) -> Tensor:
+    return t.mean(t.diff.abs() / t.depth_gt)
 
 
-def _log_ratio(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
-    """``log(d) - log(d*)`` (natural log) at valid pixels, 0 elsewhere; and the valid mask."""
-    valid = _valid(depth_pred, depth_gt, mask)
-    return torch.log(_safe(depth_pred, valid)) - torch.log(_safe(depth_gt, valid)), valid
+def _sq_rel(t: DepthTerms) -> Tensor:
+    return t.mean(t.diff**2 / t.depth_gt)
+
+
+def _rmse(t: DepthTerms) -> Tensor:
+    return torch.sqrt(t.mean(t.diff**2))
+
+
+def _rmse_log(t: DepthTerms) -> Tensor:
+    return torch.sqrt(t.mean(t.log_ratio**2))
+
+
+def _log10(t: DepthTerms) -> Tensor:
+    return t.mean(t.log_ratio.abs()) / math.log(10.0)
+
+
+def _silog(t: DepthTerms) -> Tensor:
+    return torch.sqrt((t.mean(t.log_ratio**2) - t.mean(t.log_ratio) ** 2).clamp(min=0.0))
+
+
+def _delta(threshold: float):
+    def formula(t: DepthTerms) -> Tensor:
+        # |log(d/d*)| > log(thr)  <=>  max(d/d*, d*/d) > thr; invalid pixels have log ratio 0.
+        return t.mean(t.log_ratio.abs() > math.log(threshold))
+
+    return formula
+
+
+_FORMULAS = {
+    "rel": _rel,
+    "sq_rel": _sq_rel,
+    "rmse": _rmse,
+    "rmse_log": _rmse_log,
+    "log10": _log10,
+    "silog": _silog,
+    "delta1_err": _delta(1.25),
+    "delta2_err": _delta(1.25**2),
+    "delta3_err": _delta(1.25**3),
+}
 
 
 @METRICS.register("rel")
 def abs_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."""
-    valid = _valid(depth_pred, depth_gt, mask)
-    gt = _safe(depth_gt, valid)
-    return masked_mean((_safe(depth_pred, valid) - gt).abs() / gt, valid)
+    return _rel(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("sq_rel")
 def sq_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."""
-    valid = _valid(depth_pred, depth_gt, mask)
-    gt = _safe(depth_gt, valid)
-    return masked_mean((_safe(depth_pred, valid) - gt) ** 2 / gt, valid)
+    return _sq_rel(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("rmse")
 def rmse(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."""
-    valid = _valid(depth_pred, depth_gt, mask)
-    return torch.sqrt(masked_mean((_safe(depth_pred, valid) - _safe(depth_gt, valid)) ** 2, valid))
+    return _rmse(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("rmse_log")
 def rmse_log(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``."""
-    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
-    return torch.sqrt(masked_mean(log_ratio**2, valid))
+    return _rmse_log(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("log10")
 def log10(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """Mean ``|log10 d - log10 d*|`` per image, ``[B]``."""
-    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
-    return masked_mean(log_ratio.abs() / math.log(10.0), valid)
+    return _log10(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("silog")
 def silog(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
     """Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` the
     natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``."""
-    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
-    variance = masked_mean(log_ratio**2, valid) - masked_mean(log_ratio, valid) ** 2
-    return torch.sqrt(variance.clamp(min=0.0))
+    return _silog(depth_terms(depth_pred, depth_gt, mask))
 
 
 def delta_error(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, threshold: float) -> Tensor:
     """Share of valid pixels with ``max(d/d*, d*/d) > threshold`` per image, ``[B]``."""
-    log_ratio, valid = _log_ratio(depth_pred, depth_gt, mask)
-    # |log(d/d*)| > log(thr)  <=>  max(d/d*, d*/d) > thr, without two divisions.
-    bad = log_ratio.abs() > math.log(threshold)
-    return masked_mean(bad.to(depth_pred.dtype), valid)
+    return _delta(threshold)(depth_terms(depth_pred, depth_gt, mask))
 
 
 @METRICS.register("delta1_err")
@@ -158,8 +209,15 @@ def point_rel(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> Tensor:
 def depth_metrics(
     depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, names: tuple[str, ...] = DEPTH_METRICS
 ) -> dict[str, Tensor]:
-    """Every metric in ``names`` (registered in ``METRICS``) per image: ``{name: [B]}``."""
-    return {name: METRICS.get(name)(depth_pred, depth_gt, mask) for name in names}
+    """Every metric in ``names`` per image, ``{name: [B]}``: the built-in ones share one
+    :func:`depth_terms`; any other name is looked up in ``METRICS``."""
+    terms = depth_terms(depth_pred, depth_gt, mask)
+    return {
+        name: _FORMULAS[name](terms)
+        if name in _FORMULAS
+        else METRICS.get(name)(depth_pred, depth_gt, mask)
+        for name in names
+    }
 
 
 def counts_toward_mean(mask: Tensor) -> Tensor:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from gp2.geometry import align_disparity_to_depth, align_log_median
+from gp2.geometry import align_disparity_to_depth
 
 ALIGNMENTS = ("uts", "utss")
 
@@ -122,17 +122,28 @@ def valid_mask(depth_gt: Tensor, mask: Tensor, protocol: Protocol) -> Tensor:
     )
 
 
+def log_median_shift(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
+    """``t = median(log d* - l)`` over valid pixels per image, ``[B]``: the value of
+    ``gp2.geometry.align_log_median`` (the lower median), by selection instead of a full sort
+    (a 640x480 sort costs more than the rest of the evaluation)."""
+    ok = valid & (depth_gt > 0)
+    residual = torch.log(torch.where(ok, depth_gt, 1.0)) - log_depth_pred
+    # Invalid pixels go to +inf, above every valid one: the k-th smallest is then the median.
+    flat = torch.where(ok, residual, float("inf")).flatten(1)
+    counts = ok.flatten(1).sum(dim=1).tolist()
+    shifts = [
+        row.kthvalue((n - 1) // 2 + 1).values if n else row.new_zeros(())
+        for row, n in zip(flat, counts)
+    ]
+    return torch.stack(shifts)
+
+
 def align_uts(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
     """Scale-only alignment in log space: ``exp(l + median(log d* - l))``, ``[B,1,H,W]``."""
-    shift = align_log_median(log_depth_pred, depth_gt, valid)
+    shift = log_median_shift(log_depth_pred, depth_gt, valid)
     return torch.exp(log_depth_pred + shift.view(-1, 1, 1, 1))
 
 
 def align_utss(disparity_pred: Tensor, depth_gt: Tensor, valid: Tensor, depth_cap: float) -> Tensor:
-    """MiDaS alignment: least squares in disparity, floor at ``1/cap``, invert -> depth.
-
-    The 2x2 normal equations sum ~10^5-10^6 products, which float32 cannot hold exactly, so
-    they are solved in float64; the result has the input's dtype.
-    """
-    aligned = align_disparity_to_depth(disparity_pred.double(), depth_gt.double(), valid, depth_cap)
-    return aligned.to(disparity_pred.dtype)
+    """MiDaS alignment: least squares in disparity, floor at ``1/cap``, invert -> depth."""
+    return align_disparity_to_depth(disparity_pred, depth_gt, valid, depth_cap)
