@@ -299,3 +299,91 @@ def test_collate_builds_the_batch_contract():
 def test_collate_names_the_sample_of_another_size():
     with pytest.raises(ValueError, match="'s1'.*image"):
         collate([batch_sample(0), batch_sample(1, size=(8, 9))])
+
+
+def rendered_sample(seed: int, kind: str) -> dict:
+    """A synthetic scene (exact z-depth, plane ids, normals) in the sample contract."""
+    from gp2.data.synthetic import render_scene
+
+    scene = render_scene(seed=seed, height=96, width=128, kind=kind)
+    mask = scene["mask"]
+    return {
+        "image": torch.from_numpy(scene["image"].transpose(2, 0, 1).copy()),
+        "target": torch.from_numpy(np.where(mask, scene["depth"], 0).astype(np.float32))[None],
+        "mask": torch.from_numpy(mask)[None],
+        "intrinsics": torch.from_numpy(scene["intrinsics"].astype(np.float32)),
+        "normals": torch.from_numpy(scene["normals"].transpose(2, 0, 1).copy()),
+        "plane_id": torch.from_numpy(scene["plane_id"])[None],
+        "supervision": "metric",
+        "target_kind": "depth",
+        "dataset": "synthetic",
+        "id": f"{kind}_{seed}",
+    }
+
+
+def interior(region: np.ndarray, margin: int) -> np.ndarray:
+    """Pixels of ``region`` whose (2 margin + 1)² neighbourhood lies inside it."""
+    padded = np.pad(region, margin, constant_values=False)
+    out = np.ones_like(region)
+    size = 2 * margin + 1
+    for dy in range(size):
+        for dx in range(size):
+            out &= padded[dy : dy + region.shape[0], dx : dx + region.shape[1]]
+    return out
+
+
+def fitted_planes(sample: dict, margin: int) -> dict[int, tuple[np.ndarray, float]]:
+    """Per plane id (>= 30 pixels away from its edges): the plane a.X = 1 fitted to the points
+    unprojected with the sample's intrinsics, and the largest |a.X - 1|."""
+    points = unproject(sample["target"][None].double(), sample["intrinsics"][None].double())[0]
+    plane_id, mask = sample["plane_id"][0].numpy(), sample["mask"][0].numpy()
+    planes = {}
+    for pid in np.unique(plane_id[plane_id >= 0]).tolist():
+        region = interior((plane_id == pid) & mask, margin)
+        if region.sum() >= 30:
+            xyz = points[torch.from_numpy(region)].numpy()
+            a, *_ = np.linalg.lstsq(xyz, np.ones(len(xyz)), rcond=None)
+            planes[pid] = a, float(np.abs(xyz @ a - 1).max())
+    return planes
+
+
+@pytest.mark.parametrize("flip", [0.0, 1.0])
+@pytest.mark.parametrize("kind", ["indoor", "outdoor"])
+def test_rendered_planes_stay_planar_after_the_train_transform(kind, flip):
+    """Each plane of a rendered scene is, after the transform and unprojected with the updated
+    intrinsics, still planar and the same 3D plane (mirrored in x by a flip), and the carried
+    normals are its normal."""
+    transform = build_train_transform(crop_size=(64, 80), hflip=flip, target_interp="linear")
+    rng = np.random.default_rng(0)
+    num_planes = 0
+    for seed in range(3):
+        source = rendered_sample(seed, kind)
+        before = fitted_planes(source, margin=0)
+        out = transform(source, rng)
+        # Away from plane edges: the zoom is <= 1.2, so the bilinear support spans < 2 px.
+        for pid, (a, residual) in fitted_planes(out, margin=2).items():
+            assert residual < 1e-5, (seed, pid)
+            expected = before[pid][0] * ([-1.0, 1.0, 1.0] if flip else 1.0)
+            assert np.linalg.norm(a - expected) < 1e-5 * np.linalg.norm(a), (seed, pid)
+            region = torch.from_numpy(out["plane_id"][0].numpy() == pid) & out["mask"][0]
+            normal = out["normals"][:, region].mean(dim=1).double().numpy()
+            cosine = abs(normal @ a) / np.linalg.norm(normal) / np.linalg.norm(a)
+            assert cosine > 0.999, (seed, pid)
+            num_planes += 1
+    assert num_planes >= 3
+
+
+def test_default_transform_copies_whole_source_pixels_of_a_rendered_scene():
+    """Nearest resampling: every valid output pixel carries the depth, plane id and normal of one
+    source pixel together (nothing blended across planes or into the sky)."""
+    source = rendered_sample(1, "outdoor")
+    out = build_train_transform(crop_size=(64, 80))(source, np.random.default_rng(2))
+
+    def pixels(sample, mask):
+        values = [sample["target"], sample["plane_id"].float(), sample["normals"]]
+        return {tuple(p) for p in torch.cat(values)[:, mask].T.tolist()}
+
+    valid = out["mask"][0]
+    assert valid.float().mean() > 0.05
+    assert pixels(out, valid) <= pixels(source, source["mask"][0])
+    assert (out["plane_id"][0][~valid] == -1).all()
