@@ -11,8 +11,9 @@ with a left-right consistency check, and is cached as ``<cache_dir>/<split>/<id>
 (``disparity`` float32, ``valid`` bool; ``key`` hashes the stereo parameters, so changing them
 never reuses a stale cache). ``cache_dir`` defaults to ``$GP2_CACHE_DIR/holopix50k`` or else
 ``<root>/gp2_disparity_cache``. ``scan`` (i.e. make_manifest.py) computes every pair once, with
-a progress bar, and keeps only the pairs the paper keeps: more than 80 % valid pixels and a
-valid disparity range (max - min) above 8 px. Ids start with '-' (Firebase push ids).
+a progress bar, and keeps only the pairs the paper keeps (``gp2.data.stereo.keep_image``: more
+than 80 % valid pixels and a valid disparity range above 8 px), printing why others were dropped.
+Ids start with '-' (Firebase push ids).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections import Counter
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -30,10 +32,9 @@ from gp2.data.adapters.megadepth import reading
 from gp2.data.adapters.redweb import find_subdir
 from gp2.data.base import DepthDataset
 from gp2.data.io import SampleReadError, read_image_rgb
+from gp2.data.stereo import disparity_from_stereo, keep_image
 from gp2.registry import DATASETS
 
-MIN_VALID_FRACTION = 0.8
-MIN_DISPARITY_RANGE_PX = 8.0
 SPLITS = ("train", "val", "test")
 
 
@@ -49,14 +50,6 @@ def params_key(params: dict[str, Any]) -> str:
     return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
-def keeps_pair(disparity: np.ndarray, valid: np.ndarray) -> bool:
-    """The paper's filter: > 80 % valid pixels and a valid disparity range > 8 px."""
-    if valid.mean() <= MIN_VALID_FRACTION:
-        return False
-    values = disparity[valid]
-    return bool(values.max() - values.min() > MIN_DISPARITY_RANGE_PX)
-
-
 def pair_id(left_relative: str) -> str:
     """``.../left/<id>_left.jpg`` -> ``<id>``."""
     return Path(left_relative).name[: -len("_left.jpg")]
@@ -69,8 +62,6 @@ def cached_disparity(
     if cache_file.is_file():
         with reading(cache_file), np.load(cache_file) as cached:
             return cached["disparity"].astype(np.float32), cached["valid"].astype(bool)
-    from gp2.data.stereo import disparity_from_stereo  # heavy; only when computing
-
     left_rgb, right_rgb = read_image_rgb(left), read_image_rgb(right)
     if left_rgb.shape != right_rgb.shape:
         raise SampleReadError(right, f"right view {right_rgb.shape} != left {left_rgb.shape}")
@@ -127,21 +118,23 @@ class Holopix50k(DepthDataset):
             raise ValueError(f"holopix50k splits are {SPLITS}, got {split!r}")
         root = Path(root)
         lefts = sorted(find_subdir(root, f"{split}/left", "Holopix50k").glob("*_left.jpg"))
-        cache_dir, rows, dropped = default_cache_dir(root), [], 0
+        cache_dir, rows, dropped = default_cache_dir(root), [], Counter()
         for left in tqdm(lefts, desc=f"holopix50k/{split}: stereo disparity", leave=False):
             right = left.parent.parent / "right" / f"{pair_id(left.name)}_right.jpg"
             if not right.is_file():
+                dropped["no right view"] += 1
                 continue
             rel = {
                 "left": left.relative_to(root).as_posix(),
                 "right": right.relative_to(root).as_posix(),
             }
             cache_file = cache_path(cache_dir, split, rel["left"], cls.stereo_params)
-            if keeps_pair(*cached_disparity(left, right, cache_file, cls.stereo_params)):
+            keep, reason = keep_image(*cached_disparity(left, right, cache_file, cls.stereo_params))
+            if keep:
                 rows.append(rel)
             else:
-                dropped += 1
-        print(f"holopix50k/{split}: kept {len(rows)} pairs, filtered out {dropped}")
+                dropped[reason.split(" (")[0]] += 1
+        print(f"holopix50k/{split}: kept {len(rows)} pairs; dropped {dict(dropped) or 'none'}")
         return rows
 
 

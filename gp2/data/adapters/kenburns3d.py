@@ -98,7 +98,7 @@ def decode_exr(data: bytes) -> np.ndarray:
         raise ValueError(f"EXR compression {compression} needs the OpenEXR package")
     x0, y0, x1, y1 = struct.unpack("<iiii", attributes["dataWindow"][1])
     width, height = x1 - x0 + 1, y1 - y0 + 1
-    channels = sorted(_exr_channels(attributes["channels"][1][0]))
+    channels = sorted(_exr_channels(attributes["channels"][1]))
     lines = EXR_LINES_PER_CHUNK[compression]
     num_chunks = -(-height // lines)
     offsets = np.frombuffer(data, dtype="<u8", count=num_chunks, offset=pos)
