@@ -189,5 +189,6 @@ def test_depth_dataset_with_skips_through_workers(tmp_path):
     drawn = [i for _, i, _ in MixtureSampler([4], seed=0).local_draws(0, 16)]
     assert batch["image"].shape == (16, 3, 6, 6)
     assert batch["num_skipped"] == drawn.count(2) > 0
+    assert batch["num_skipped_per_sample"] == [int(i == 2) for i in drawn]
     # The unreadable sample 2 is replaced by the next one, 3.
     assert batch["id"] == [str(3 if i == 2 else i) for i in drawn]

@@ -292,6 +292,7 @@ def test_collate_builds_the_batch_contract():
     assert batch["supervision"] == supervisions and batch["id"] == ["s0", "s1", "s2"]
     assert batch["target_kind"] == ["depth", "depth", "disparity"]
     assert batch["dataset"] == ["d0", "d1", "d0"] and batch["num_skipped"] == 3
+    assert batch["num_skipped_per_sample"] == [0, 1, 2]
     assert batch["intrinsics"].shape == (3, 3, 3)
     assert "intrinsics" not in collate([batch_sample(0), batch_sample(1, k=False)])
 

@@ -458,7 +458,8 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
     Returns ``image [B,3,H,W]``, ``target [B,1,H,W]``, ``mask [B,1,H,W]``, ``is_uts`` bool
     ``[B]`` (supervision metric or uts: the samples that get L_UTS), lists ``supervision``,
-    ``target_kind``, ``dataset``, ``id``, ``num_skipped`` (sum), and ``intrinsics [B,3,3]``,
+    ``target_kind``, ``dataset``, ``id``, ``num_skipped_per_sample`` (unreadable files each
+    sample replaced, for per-dataset counts), ``num_skipped`` (their sum), ``intrinsics [B,3,3]``,
     ``normals``, ``plane_id`` when every sample has them.
     """
     if not samples:
@@ -481,5 +482,6 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for key in _LISTED:
         batch[key] = [s.get(key) for s in samples]
     batch["is_uts"] = torch.tensor([s["supervision"] in ("metric", "uts") for s in samples])
-    batch["num_skipped"] = int(sum(int(s.get("num_skipped", 0)) for s in samples))
+    batch["num_skipped_per_sample"] = [int(s.get("num_skipped", 0)) for s in samples]
+    batch["num_skipped"] = sum(batch["num_skipped_per_sample"])
     return batch
