@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -222,3 +223,31 @@ def test_holopix_filter_cache_and_ids(tmp_path, monkeypatch):
     truth_px = truth["target"][truth["ids"][0]]
     assert valid.mean() > 0.8 and keep_image(disparity, valid)[0]
     assert np.mean(np.abs(disparity - truth_px)[valid] > 1.0) < 0.05  # pixels, left view
+
+
+def test_holopix_recomputes_a_truncated_cache_and_names_a_truncated_view(tmp_path, monkeypatch):
+    truth = fx.write_holopix50k(tmp_path / "hp", num=2)
+    monkeypatch.delenv("GP2_CACHE_DIR", raising=False)
+    fx.make_manifest("holopix50k", truth["root"], "train")
+    dataset = build_dataset("holopix50k", truth["root"], "train")
+    before = dataset[0]["target"].clone()
+    _truncate(dataset.cache_file(dataset.rows[0]))
+    assert torch.equal(dataset[0]["target"], before)
+    broken = truth["file"][truth["ids"][1]]
+    _truncate(broken)
+    with pytest.raises(SampleReadError, match=broken.name):
+        dataset[1]
+    assert build_dataset("holopix50k", truth["root"], "train", on_error="skip")[1]["num_skipped"]
+
+
+def test_bit_depths_are_asserted(tmp_path):
+    diml = fx.write_diml_indoor(tmp_path / "diml", num=2)
+    depth_file = diml["file"][diml["ids"][0]]
+    assert cv2.imwrite(str(depth_file), np.full((12, 16), 7, np.uint8))  # an 8-bit "depth"
+    with pytest.raises(SampleReadError, match="16-bit"):
+        build_dataset("diml_indoor", diml["root"], "train")[0]
+    redweb = fx.write_redweb(tmp_path / "rw", num=2)
+    rd_file = redweb["file"][redweb["ids"][0]]
+    assert cv2.imwrite(str(rd_file), np.full((12, 16), 7000, np.uint16))  # a 16-bit "RD"
+    with pytest.raises(SampleReadError, match="uint8"):
+        build_dataset("redweb", redweb["root"], "train")[0]

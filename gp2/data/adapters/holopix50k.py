@@ -60,8 +60,11 @@ def cached_disparity(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Disparity float32 [H,W] (px) and valid bool [H,W] of the left view, computed once."""
     if cache_file.is_file():
-        with reading(cache_file), np.load(cache_file) as cached:
-            return cached["disparity"].astype(np.float32), cached["valid"].astype(bool)
+        try:
+            with reading(cache_file), np.load(cache_file) as cached:
+                return cached["disparity"].astype(np.float32), cached["valid"].astype(bool)
+        except SampleReadError:
+            pass  # a cache truncated by an interrupted run: compute it again
     left_rgb, right_rgb = read_image_rgb(left), read_image_rgb(right)
     if left_rgb.shape != right_rgb.shape:
         raise SampleReadError(right, f"right view {right_rgb.shape} != left {left_rgb.shape}")
@@ -77,7 +80,11 @@ def cached_disparity(
 
 @DATASETS.register("holopix50k")
 class Holopix50k(DepthDataset):
-    """Holopix50k left views; target = cached stereo disparity up to scale and shift."""
+    """Holopix50k left views; target = cached stereo disparity up to scale and shift.
+
+    ``stereo_params`` (keyword arguments of ``disparity_from_stereo``) default to the class
+    attribute, which is also what ``scan`` filters with; other values get their own cache files.
+    """
 
     name = "holopix50k"
     supervision = "utss"

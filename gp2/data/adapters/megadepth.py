@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import pickle
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -31,14 +32,25 @@ from gp2.registry import DATASETS
 IMAGE_SUFFIXES = (".jpg", ".JPG", ".jpeg", ".png")
 
 
+DECODE_ERRORS = (
+    OSError,
+    ValueError,
+    KeyError,
+    EOFError,
+    pickle.UnpicklingError,
+    zipfile.BadZipFile,
+)
+
+
 @contextlib.contextmanager
 def reading(path: str | Path) -> Iterator[None]:
-    """Turn any decoding failure inside the block into ``SampleReadError`` naming ``path``."""
+    """Turn a decoding failure inside the block into ``SampleReadError`` naming ``path``
+    (programming errors such as ``TypeError`` still propagate as they are)."""
     try:
         yield
     except SampleReadError:
         raise
-    except (OSError, ValueError, KeyError, TypeError, EOFError) as err:
+    except DECODE_ERRORS as err:
         raise SampleReadError(path, f"{type(err).__name__}: {err}") from err
 
 

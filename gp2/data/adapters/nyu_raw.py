@@ -84,6 +84,7 @@ R_DEPTH_TO_RGB = np.linalg.inv(_R_LISTED.reshape(3, 3, order="F").T)
 T_DEPTH_TO_RGB = np.array([2.5031875059141302e-02, -2.9342312935846411e-04, 6.6238747008330102e-04])
 DEPTH_PARAM_1, DEPTH_PARAM_2 = 351.3, 1092.5
 MAX_DEPTH_M = 10.0
+HEIGHT, WIDTH = 480, 640
 MIN_RAW = 600
 FRAME_RE = re.compile(r"^([dr])-(\d+(?:\.\d+)?)-.*\.(pgm|ppm)$")
 
@@ -192,8 +193,11 @@ class NYURaw(DepthDataset):
         rgb = read_netpbm(image_path)
         if raw.ndim != 2 or rgb.ndim != 3 or rgb.dtype != np.uint8:
             raise SampleReadError(depth_path, "expected a 16-bit PGM and an 8-bit PPM")
-        if raw.shape != rgb.shape[:2]:
-            raise SampleReadError(depth_path, f"depth {raw.shape} != image {rgb.shape[:2]}")
+        if raw.shape != (HEIGHT, WIDTH) or rgb.shape[:2] != (HEIGHT, WIDTH):
+            raise SampleReadError(
+                depth_path, f"depth {raw.shape} / image {rgb.shape[:2]}: the Kinect calibration "
+                f"is for {HEIGHT} x {WIDTH} frames"
+            )  # fmt: skip
         depth_m = register_depth_to_rgb(raw)
         image = undistort(rgb, "rgb").astype(np.float32) / 255.0
         mask = (depth_m > 0) & (depth_m < MAX_DEPTH_M)
