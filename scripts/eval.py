@@ -77,7 +77,7 @@ def synthetic_options(args: argparse.Namespace) -> dict[str, Any]:
 def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, list[dict]]:
     """Summary and per-sample rows of one dataset."""
     protocol = get_protocol(name)
-    options = synthetic_options(args) if name == "synthetic" and root is None else {}
+    options = synthetic_options(args) if name == "synthetic" else {}
     dataset, note = open_eval_dataset(
         name, root, args.split, allow_partial=args.allow_partial,
         manifest_dir=args.out / "manifests", **options,

@@ -10,11 +10,13 @@ import pytest
 import torch
 from fixtures.eval_datasets import WRITERS, write_fixture
 
+from gp2.data import build_dataset
 from gp2.evaluation import DEPTH_METRICS
 from gp2.models import build_model, save_model
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-DATASETS = sorted(WRITERS)
+DATASETS = sorted(WRITERS) + ["synthetic"]  # synthetic: procedural, no root
+SYNTHETIC = {"num": 2, "size": (64, 96)}
 
 
 def _script(name):
@@ -27,6 +29,16 @@ def _script(name):
 eval_script = _script("eval")
 
 
+def _synthetic_truth():
+    dataset = build_dataset("synthetic", root=None, split="test", **SYNTHETIC)
+    samples = [dataset[i] for i in range(len(dataset))]
+    return {
+        "ids": [s["id"] for s in samples],
+        "depth_m": {s["id"]: s["target"][0].numpy() for s in samples},
+        "mask": {s["id"]: s["mask"][0].numpy() for s in samples},
+    }
+
+
 def _roots(truths):
     return [arg for name, t in truths.items() for arg in ("--root", f"{name}={t['root']}")]
 
@@ -35,10 +47,12 @@ def _roots(truths):
 def world(tmp_path_factory):
     """Fixtures of every dataset, a tiny_lrn checkpoint and one checkpoint-mode run."""
     base = tmp_path_factory.mktemp("e2e")
-    truths = {name: write_fixture(name, base / name, num=2) for name in DATASETS}
+    truths = {name: write_fixture(name, base / name, num=2) for name in WRITERS}
     torch.manual_seed(0)
     checkpoint = save_model(base / "tiny.pt", build_model("tiny_lrn"))
     common = ["--datasets", *DATASETS, *_roots(truths), "--allow-partial", "--short-side", "64"]
+    common += ["--synthetic-num", "2", "--synthetic-size", "64x96"]
+    truths["synthetic"] = _synthetic_truth()
     out = base / "ckpt_out"
     argv = [*common, "--checkpoint", str(checkpoint), "--out", str(out)]
     assert eval_script.main([*argv, "--save-predictions", str(base / "pred"), "--no-progress"]) == 0
@@ -52,7 +66,7 @@ def _csv(path):
 
 def test_checkpoint_run_writes_summary_csv_and_table(world):
     summary = json.loads((world["out"] / "summary.json").read_text())
-    assert sorted(summary) == DATASETS
+    assert sorted(summary) == sorted(DATASETS)
     for name, result in summary.items():
         assert result["num_samples"] == 2, name
         for alignment in ("uts", "utss"):
@@ -61,8 +75,10 @@ def test_checkpoint_run_writes_summary_csv_and_table(world):
             assert result[alignment]["rel"] > 0  # an untrained model is not perfect
         rows = _csv(world["out"] / f"{name}.csv")
         assert [r["id"] for r in rows] == world["truths"][name]["ids"]
-        assert "partial" in result or name == "stanford2d3ds"  # 2 of the official count
-    assert "uts_point_rmse" in _csv(world["out"] / "stanford2d3ds.csv")[0]
+        # fixtures hold 2 samples, not the whole split; synthetic is generated in full
+        assert ("partial" in result) == (name != "synthetic"), name
+    for name in ("stanford2d3ds", "synthetic"):
+        assert "uts_point_rmse" in _csv(world["out"] / f"{name}.csv")[0]
     table = (world["out"] / "table.md").read_text()
     assert table.splitlines()[0].startswith("| method | tum δ>1.25 | nyu δ>1.25 | sintel rel")
 
@@ -94,7 +110,8 @@ def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
     for name, result in summary.items():
         assert result["uts"]["rel"] == pytest.approx(0, abs=1e-5), name
         assert result["uts"]["delta1_err"] == 0, name
-    assert summary["stanford2d3ds"]["uts"]["point_rmse"] == pytest.approx(0, abs=1e-4)
+    for name in ("stanford2d3ds", "synthetic"):
+        assert summary[name]["uts"]["point_rmse"] == pytest.approx(0, abs=1e-4), name
 
 
 def test_missing_prediction_file_names_the_sample(world, tmp_path):

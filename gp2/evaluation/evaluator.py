@@ -445,15 +445,15 @@ def open_eval_dataset(
             raise ValueError(f"dataset {name!r} needs its folder: pass --root {name}=DIR")
         return build_dataset(name, root=None, split=split, **options), None
     adapter = DATASETS.get(name)
-    note = None
-    if hasattr(adapter, "missing_report"):
-        report = adapter.missing_report(root, split)
-        if not report.complete and not allow_partial:
-            raise FileNotFoundError(
-                f"incomplete download: {report}. Complete it, or pass --allow-partial to score "
-                f"only the samples found (the summary then records it)."
-            )
-        note = None if report.complete else str(report)
+    if not hasattr(adapter, "missing_report"):  # e.g. synthetic written by make_synthetic.py
+        return build_dataset(name, root, split, **options), None
+    report = adapter.missing_report(root, split)
+    if not report.complete and not allow_partial:
+        raise FileNotFoundError(
+            f"incomplete download: {report}. Complete it, or pass --allow-partial to score "
+            f"only the samples found (the summary then records it)."
+        )
+    note = None if report.complete else str(report)
     try:
         manifest = resolve_manifest(name, split, root)
     except FileNotFoundError:
