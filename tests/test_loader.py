@@ -192,3 +192,23 @@ def test_depth_dataset_with_skips_through_workers(tmp_path):
     assert batch["num_skipped_per_sample"] == [int(i == 2) for i in drawn]
     # The unreadable sample 2 is replaced by the next one, 3.
     assert batch["id"] == [str(3 if i == 2 else i) for i in drawn]
+
+
+def test_synthetic_mixture_through_workers():
+    """The real synthetic adapter, a metric and a utss copy, through the training loader."""
+    from gp2.data import build_dataset
+
+    options = {"num": 6, "size": (40, 56), "seed": 2}
+    mixture = [
+        build_dataset("synthetic", None, "train", **options),
+        build_dataset("synthetic", None, "train", supervision="utss", **options),
+    ]
+    batches = build_train_loader(
+        mixture, batch_size=4, num_workers=2, transform=build_train_transform(crop_size=32)
+    )
+    batch = next(batches)
+    assert batch["image"].shape == (4, 3, 32, 32) and batch["plane_id"].shape == (4, 1, 32, 32)
+    assert batch["normals"].shape == (4, 3, 32, 32) and batch["intrinsics"].shape == (4, 3, 3)
+    utss = [s == "utss" for s in batch["supervision"]]
+    assert batch["is_uts"].tolist() == [not u for u in utss]
+    assert batch["target_kind"] == ["disparity" if u else "depth" for u in utss]

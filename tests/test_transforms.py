@@ -265,6 +265,9 @@ def test_transform_rejects_samples_off_the_contract():
         build_train_transform(crop_size=32)(bad, np.random.default_rng(0))
     with pytest.raises(ValueError, match="Pad"):
         Crop((200, 200))(plane_sample(), np.random.default_rng(0))
+    flat = {**plane_sample(), "depth_2d": torch.zeros(96, 128)}
+    with pytest.raises(ValueError, match=r"depth_2d is \[H,W\]"):
+        HFlip(1.0)(flat, np.random.default_rng(0))
 
 
 def batch_sample(i: int, size=(8, 8), supervision="uts", k=True) -> dict:

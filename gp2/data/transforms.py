@@ -2,7 +2,11 @@
 
 Every transform is ``transform(sample, rng) -> sample`` on a sample of DESIGN.md §2 (torch
 ``[C,H,W]`` tensors) and draws all its randomness from ``rng``, so one seed gives one draw.
-Geometric steps move every spatial map and the intrinsics together.
+Geometric steps move every spatial map (image, target, mask, normals, plane_id and any other
+``[C,H,W]`` tensor of the image's size) and the intrinsics together. The steps are
+:class:`Resize`, :class:`Pad`, :class:`Crop`, :class:`HFlip`, :class:`ColorJitter`;
+:class:`RandomScaleCrop` is resize + pad + random crop in one resample, which the training
+augmentation (:func:`build_train_transform`) uses for speed.
 
 Conventions:
 - Pixel ``u`` is the centre of column ``u`` (0-based), as in ``gp2.geometry.unproject``.
@@ -15,9 +19,10 @@ Conventions:
   centre (no flying pixels at depth edges, the usual choice for depth training).
   ``"linear"`` is mask-aware bilinear: it interpolates ``target * mask`` and ``mask``, keeps
   only pixels whose 2x2 support was valid (up to 1e-4 of its weight) and inside the image,
-  and divides. Depth is
-  interpolated as inverse depth, which is affine in ``(u, v)`` on a plane, so planes stay
-  exactly planar; disparity is affine in inverse depth too and is interpolated as it is.
+  and divides. Depth is interpolated as inverse depth, which is affine in ``(u, v)`` on a
+  plane, so planes stay exactly planar; disparity is affine in inverse depth too and is
+  interpolated as it is. (Bilinear blends foreground and background at depth edges where both
+  are valid; hence nearest by default.)
 - Target values are left unchanged by a resize: z-depth belongs to the 3D point, not the pixel
   grid, and UTSS disparities are up to an unknown scale (and shift) anyway, which absorbs the
   ``s`` that a pixel disparity would pick up.
@@ -54,11 +59,18 @@ def _size(sample: dict[str, Any]) -> tuple[int, int]:
 
 
 def _spatial_items(sample: dict[str, Any]) -> list[tuple[str, torch.Tensor, str, float]]:
-    """(key, tensor, kind, fill) for every [C,H,W] map of the sample, image first."""
+    """(key, tensor, kind, fill) for every [C,H,W] map of the sample."""
     height, width = _size(sample)
     items = []
     for key, value in sample.items():
-        if not (isinstance(value, torch.Tensor) and value.ndim == 3):
+        if not isinstance(value, torch.Tensor):
+            continue
+        if value.ndim == 2 and tuple(value.shape) == (height, width):
+            raise ValueError(
+                f"sample {sample.get('id', '?')!r}: {key} is [H,W]; give spatial maps a channel "
+                f"axis ([1,H,W]) so that the transforms can move them with the image"
+            )
+        if value.ndim != 3:
             continue
         if tuple(value.shape[-2:]) != (height, width):
             if key in SPATIAL_KEYS:
