@@ -13,11 +13,12 @@ data:
     - name: synthetic
       options: {num: 4000, size: [128, 128], seed: 0, uts_ratio: 0.2}
   crop_size: [128, 128]
-  num_workers: 0
+  num_workers: 1                  # renders the next batch while the main process trains
   transform: {scale_jitter: [1.0, 1.0]}
 train:
   max_steps: 300
   batch_size: 12
+  num_threads: 1                  # one core trains, one renders; oversubscribing 2 cores is slower
   run_dir: runs/demo_synthetic
   log_every: 10
   image_every: 100

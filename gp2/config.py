@@ -149,6 +149,8 @@ class TrainConfig:
     """Seed of model init, sampler and augmentation (each rank adds its rank)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """auto: CUDA when available."""
+    num_threads: int = 0
+    """torch intra-op CPU threads of the training process (0: torch's default)."""
     precision: Precision = "fp32"
     """Autocast dtype; fp16 adds a GradScaler. Losses always run in fp32."""
     log_every: int = 50

@@ -11,9 +11,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import re
 import signal
 import threading
 import time
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -112,6 +114,8 @@ class Trainer:
 
         self.cfg = cfg
         self.dist = distributed.setup(cfg.train.device)
+        if cfg.train.num_threads > 0:
+            torch.set_num_threads(cfg.train.num_threads)
         self.device = self.dist.device
         self.run_dir = Path(cfg.train.run_dir)
         self.batch_size = distributed.per_rank_batch_size(
@@ -218,7 +222,13 @@ class Trainer:
         with self._catch_signals(), bar:
             while self.state.step < cfg.max_steps:
                 start = time.perf_counter()
-                batch = next(iterator)
+                try:
+                    batch = next(iterator)
+                except Exception:
+                    # Ctrl-C also reaches loader workers, which then die mid-fetch.
+                    if self._stop_signal is None:
+                        raise
+                    return self._interrupted()
                 data_wait = time.perf_counter() - start
                 result = self.train_step(batch)
                 self.state.step += 1
@@ -276,7 +286,9 @@ class Trainer:
 
     def _skip_nonfinite(self, what: str) -> None:
         self.optimizer.zero_grad(set_to_none=True)
-        self.scheduler.step()  # the schedule follows the step counter, taken or not
+        with warnings.catch_warnings():  # the schedule follows the step counter, taken or not
+            warnings.filterwarnings("ignore", re.escape("Detected call of `lr_scheduler.step()`"))
+            self.scheduler.step()
         self.state.num_nonfinite += 1
         self.state.consecutive_nonfinite += 1
         limit = self.cfg.train.max_consecutive_nonfinite
