@@ -13,6 +13,7 @@ the sample's ``id``. ``synthetic`` needs no root: it renders its procedural test
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="+", required=True, help=f"of: {', '.join(PROTOCOLS)}")
     parser.add_argument("--root", action="append", default=[], metavar="NAME=DIR")
+    parser.add_argument("--config", help="take roots from this config's data.roots (flags win)")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", type=Path, help="a gp2 checkpoint (save_model / last.pt)")
     source.add_argument("--model", help="a registered model name (with --weights)")
@@ -62,6 +64,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         if "=" not in item:
             parser.error(f"--root takes NAME=DIR, got {item!r}")
     return args
+
+
+def dataset_roots(args: argparse.Namespace) -> dict[str, str | None]:
+    """Roots by dataset: ``--root`` flags, then ``--config``'s ``data.roots``, then
+    ``$GP2_DATA_ROOT/<dataset>`` when that folder exists."""
+    from gp2.config import DATA_ROOT_ENV, load_config
+
+    roots: dict[str, str | None] = {}
+    if args.config:
+        roots.update(load_config(args.config).data.roots)
+    roots.update(item.split("=", 1) for item in args.root)
+    base = os.environ.get(DATA_ROOT_ENV)
+    for name in args.datasets:
+        if name not in roots and base and (Path(base) / name).is_dir():
+            roots[name] = str(Path(base) / name)
+    return roots
 
 
 def synthetic_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -105,7 +123,7 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    roots = dict(item.split("=", 1) for item in args.root)
+    roots = dataset_roots(args)
     unknown = [d for d in args.datasets if d not in PROTOCOLS]
     if unknown:
         get_protocol(unknown[0])  # raises, listing the known protocols

@@ -5,6 +5,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,6 +13,7 @@ from fixtures.eval_datasets import WRITERS, write_fixture
 
 from gp2.data import build_dataset
 from gp2.evaluation import DEPTH_METRICS
+from gp2.evaluation.pointcloud import read_ply
 from gp2.models import build_model, save_model
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -147,3 +149,48 @@ def test_partial_download_is_refused_with_counts(world, tmp_path):
     argv += ["--predictions", str(tmp_path), "--space", "depth", "--out", str(tmp_path / "o")]
     with pytest.raises(FileNotFoundError, match="found 2 of 100"):
         eval_script.main([*argv, "--no-progress"])
+
+
+def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
+    compare = _script("compare")
+
+    def summary(tum, nyu, sintel):
+        cells = {"tum": ("delta1_err", tum), "nyu": ("delta1_err", nyu), "sintel": ("rel", sintel)}
+        return {
+            name: {"uts": {metric: value}, "utss": {metric: 1.0}, "default_alignment": "uts"}
+            for name, (metric, value) in cells.items()
+        }
+
+    for name, values in {
+        "a": (0.10, 0.20, 0.30),
+        "b": (0.20, 0.10, 0.40),
+        "c": (0.30, 0.30, 0.20),
+    }.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps(summary(*values)))
+    args = [f"{n}={tmp_path / n}" for n in "abc"]
+    assert compare.main([*args, "--out", str(tmp_path / "t.md")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| method | tum δ>1.25 | nyu δ>1.25 | sintel rel | rank |"
+    # ranks a: 1,2,2 -> 1.67; b: 2,1,3 -> 2.00; c: 3,3,1 -> 2.33
+    assert lines[2] == "| a | 0.100 | 0.200 | 0.300 | 1.67 |"
+    assert lines[3].endswith("| 2.00 |") and lines[4].endswith("| 2.33 |")
+    assert (tmp_path / "t.md").read_text().splitlines() == lines
+    assert compare.main([*args, "--alignment", "utss"]) == 0
+    assert all(line.endswith("| 2.00 |") for line in capsys.readouterr().out.splitlines()[2:])
+
+
+def test_visualize_writes_panels_and_point_clouds(world, tmp_path):
+    visualize = _script("visualize")
+    name = "stanford2d3ds"
+    truth = world["truths"][name]
+    argv = ["--dataset", name, "--root", str(truth["root"]), "--num", "1", "--out", str(tmp_path)]
+    argv += ["--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
+    assert visualize.main(argv) == 0
+    sample_id = truth["ids"][0]
+    panels = cv2.imread(str(tmp_path / name / f"{sample_id}.png"))
+    height, width = truth["depth_m"][sample_id].shape
+    assert panels.shape == (height, 4 * width + 3 * 4, 3)
+    points, colors = read_ply(tmp_path / name / f"{sample_id}_gt.ply")
+    assert len(points) == int(truth["mask"][sample_id].sum()) == len(colors)
+    assert (tmp_path / name / f"{sample_id}_points.png").is_file()
