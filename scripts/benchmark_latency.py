@@ -33,18 +33,26 @@ PAPER_RATIOS = {
 }
 
 
-def time_ms(fn: Callable[[], Tensor], runs: int, warmup: int, device: torch.device) -> float:
-    """Median wall time of ``fn()`` in milliseconds, after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
+def time_interleaved(
+    fns: dict[str, Callable[[], Tensor]], runs: int, warmup: int, device: torch.device
+) -> dict[str, float]:
+    """Median wall time in ms of each ``fns[k]()``, after ``warmup`` untimed calls each.
+
+    The variants take turns run by run, so load from other processes on a shared machine hits
+    them alike and their ratios stay meaningful even when the absolute times do not.
+    """
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(runs):
-        _sync(device)
-        start = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
+        for key, fn in fns.items():
+            _sync(device)
+            start = time.perf_counter()
+            fn()
+            _sync(device)
+            times[key].append((time.perf_counter() - start) * 1e3)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def _sync(device: torch.device) -> None:
@@ -67,14 +75,22 @@ def variants(model: nn.Module, compile_fast: bool) -> dict[str, tuple[nn.Module,
 def benchmark_model(name: str, device: torch.device, args: argparse.Namespace) -> dict[str, float]:
     model = build_model(name).to(device)
     image = torch.rand(1, 3, args.size, args.size, device=device)
-    results, reference = {}, None
+    runs = {}
     for label, (module, context) in variants(model, args.compile).items():
-        with context():
-            results[label] = time_ms(lambda m=module: m(image), args.runs, args.warmup, device)
-            output = module(image).float()
-        reference = output if reference is None else reference
-        results[f"{label}_maxdiff"] = (output - reference).abs().max().item()
+        runs[label] = _in_context(module, context, image)
+    results = time_interleaved(runs, args.runs, args.warmup, device)
+    reference = runs["eager"]().float()
+    for label, fn in runs.items():
+        results[f"{label}_maxdiff"] = (fn().float() - reference).abs().max().item()
     return results
+
+
+def _in_context(module: nn.Module, context: Callable, image: Tensor) -> Callable[[], Tensor]:
+    def run() -> Tensor:
+        with context():
+            return module(image)
+
+    return run
 
 
 def describe(device: torch.device) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 import runpy
+import sys
 from pathlib import Path
 
 import pytest
@@ -308,11 +309,18 @@ def test_wrong_model_fails_loudly():
         convert_official_gp2({}, build_model("tiny_lrn"))
 
 
-def test_leres_hook_is_pending():
+def test_leres_hook_delegates_to_the_leres_module(monkeypatch):
+    import types
+
     from gp2.models.convert import CONVERTERS
 
+    monkeypatch.setitem(sys.modules, "gp2.models.leres", None)  # module absent: import fails
     with pytest.raises(NotImplementedError, match="leres_resnext101"):
         CONVERTERS.get("leres")({}, build_model("tiny_lrn"))
+    fake = types.ModuleType("gp2.models.leres")
+    fake.convert_official_leres = lambda state, model: {"seen": state["x"]}
+    monkeypatch.setitem(sys.modules, "gp2.models.leres", fake)
+    assert CONVERTERS.get("leres")({"x": 1}, build_model("tiny_lrn")) == {"seen": 1}
 
 
 def test_script_writes_a_checkpoint_load_model_opens(tmp_path):

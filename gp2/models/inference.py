@@ -60,7 +60,9 @@ def predict(
         with torch.inference_mode():
             x = F.interpolate(image.to(device), size=size, mode="bilinear", align_corners=False)
             log_depth = model(x.clamp(0.0, 1.0)).float()
-            log_depth = F.interpolate(log_depth, size=(height, width), mode="bilinear")
+            log_depth = F.interpolate(
+                log_depth, size=(height, width), mode="bilinear", align_corners=False
+            )
     finally:
         model.train(was_training)
     log_depth = log_depth.cpu()
