@@ -1,0 +1,354 @@
+"""LeReS point-cloud modules (PCM): focal-length and depth-shift recovery, in pure PyTorch.
+
+The official PCM (LeReS ``spvcnn_classsification.py``, ``test_utils.py``, ``test_shape.py``) is two
+torchsparse point-voxel CNNs that each regress one number from the point cloud that a depth map
+and a focal length make. This module keeps their inputs, outputs and inference chain and replaces
+the sparse CNN by a dense point-plane network (no torchsparse, no custom kernels):
+
+- **Inputs.** Depth normalised the official way (:func:`normalize_depth`:
+  ``n = (d - min d + 0.5) / percentile98(d - min d + 0.5)``), a focal length ``f`` in pixels and
+  the principal point at the image centre (``u0 = W/2``, ``v0 = H/2``, pixel ``u`` = column index).
+  The cloud is ``x = (u - u0) n / f``, ``y = (v - v0) n / f``, ``z = n`` over pixels with
+  ``n > 0``. Shift model features: ``(x, y, z)``; focal model: ``(x, y, z, (u-u0)/f, (v-v0)/f)``.
+- **Outputs** (what they regress). ``focal_scale`` ``alpha = f_given / f_true`` (so the corrected
+  focal is ``f / alpha``; positive by construction, ``exp`` of the head); ``shift``
+  ``Delta`` in normalised-depth units, such that ``n - Delta`` is proportional to the true depth.
+  Both heads start at the identity (``alpha = 1``, ``Delta = 0``): the last layer is zero-init.
+- **Chain** (:meth:`PCM.recover`, official ``reconstruct3D_from_depth``): ``f0`` from a 60° vertical
+  FOV; ``f1 = f0 / alpha(n, f0)``; ``Delta = min(shift(n, f1), 0.6)``; ``n' = n - Delta``;
+  ``f2 = f1 / alpha(n', f1)``.
+- **Network** (:class:`PointPlaneRegressor`). A shared per-point MLP; its features are averaged
+  into three orthogonal ``grid x grid`` planes (xy, xz, zy) of the cloud scaled isotropically to the
+  unit cube, each run through one shared 2-D CNN and pooled; a PointNet max-pool of deeper point
+  features joins them; an MLP regresses one number. Planes keep the shape signal a voxel grid
+  gives (wall angles, ground slope vs focal and shift) at 2-D cost. Points are a random subset of
+  ``num_points`` valid pixels (a fixed, seeded subset in eval mode), not the official voxel
+  de-duplication.
+- **Training** (not released officially): :func:`pcm_training_pair` turns a depth map with known
+  intrinsics into inputs with a known focal error and depth shift, :func:`pcm_loss` is the paper's
+  L1 on the recovered factors; ``PCM.forward(depth_norm, focal_px)`` returns both predictions.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from gp2.models.lrn import _check_image
+from gp2.models.zoo import build_model
+from gp2.registry import MODELS
+
+# Official constants (test_shape.py / test_utils.py).
+NORMALISE_OFFSET = 0.5
+NORMALISE_PERCENTILE = 98.0
+INITIAL_FOV_DEG = 60.0
+MAX_SHIFT = 0.6
+# Floor of the shifted normalised depth in the returned log-depth: pixels the shift pushes to
+# or below zero (the official code drops them from the cloud) get this depth instead of -inf.
+MIN_SHIFTED_DEPTH = 1e-3
+
+
+def fov_focal_px(height: int, fov_deg: float = INITIAL_FOV_DEG) -> float:
+    """Focal length in pixels of a pinhole camera of vertical field of view ``fov_deg``."""
+    return (height / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+
+
+def normalize_depth(depth: Tensor, mask: Tensor | None = None) -> Tensor:
+    """The official PCM input normalisation, per image: ``(d - min d + 0.5) / p98(...)``.
+
+    Args:
+        depth: ``[B,1,H,W]`` positive depth up to scale (any shift).
+        mask: bool ``[B,1,H,W]`` valid pixels (default ``depth > 0``); invalid pixels become 0,
+            which the point cloud treats as "no point", as the official code does.
+    """
+    mask = depth > 0 if mask is None else mask
+    out = torch.zeros_like(depth)
+    for b in range(depth.shape[0]):
+        valid = depth[b][mask[b]]
+        if valid.numel() == 0:
+            raise ValueError(f"image {b} has no valid depth pixel to normalise")
+        shifted = valid - valid.min() + NORMALISE_OFFSET
+        scale = torch.quantile(shifted.float(), NORMALISE_PERCENTILE / 100.0)
+        out[b][mask[b]] = shifted / scale
+    return out
+
+
+def pixel_rays(height: int, width: int, focal_px: Tensor) -> Tensor:
+    """``[B,H,W,2]`` of ``((u - W/2) / f, (v - H/2) / f)`` for each image's focal ``f`` [B]."""
+    v, u = torch.meshgrid(
+        torch.arange(height, dtype=focal_px.dtype, device=focal_px.device),
+        torch.arange(width, dtype=focal_px.dtype, device=focal_px.device),
+        indexing="ij",
+    )
+    uv = torch.stack([u - width / 2.0, v - height / 2.0], dim=-1)
+    return uv[None] / focal_px.view(-1, 1, 1, 1)
+
+
+def point_cloud(depth_norm: Tensor, focal_px: Tensor, with_rays: bool) -> tuple[Tensor, Tensor]:
+    """Points ``[B,H*W,C]`` (C = 3, or 5 with the ray features) and validity ``[B,H*W]``."""
+    height, width = depth_norm.shape[-2:]
+    rays = pixel_rays(height, width, focal_px.to(depth_norm.dtype))
+    z = depth_norm[:, 0, :, :, None]
+    features = [rays * z, z] + ([rays] if with_rays else [])
+    points = torch.cat(features, dim=-1).flatten(1, 2)
+    return points, (depth_norm > 0).flatten(1)
+
+
+def sample_points(
+    points: Tensor, valid: Tensor, num_points: int, generator: torch.Generator | None = None
+) -> Tensor:
+    """``[B,num_points,C]``: a random subset of each cloud's valid points (with repeats only when
+    a cloud has fewer than ``num_points``)."""
+    picks = []
+    for b in range(points.shape[0]):
+        index = valid[b].nonzero().squeeze(1)
+        if index.numel() == 0:
+            raise ValueError(f"cloud {b} has no valid point (all depths <= 0)")
+        if index.numel() >= num_points:
+            chosen = torch.randperm(index.numel(), generator=generator, device="cpu")[:num_points]
+        else:
+            chosen = torch.randint(index.numel(), (num_points,), generator=generator)
+        picks.append(points[b, index[chosen.to(index.device)]])
+    return torch.stack(picks)
+
+
+def _mlp1d(widths: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for cin, cout in zip(widths, widths[1:]):
+        layers += [nn.Conv1d(cin, cout, 1, bias=False), nn.BatchNorm1d(cout), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
+
+
+class PointPlaneRegressor(nn.Module):
+    """Point cloud ``[B,N,C]`` -> one number per cloud ``[B]`` (see the module docstring).
+
+    The first three channels are the xyz used to place points on the planes; all channels are
+    features (raw values, as the official network uses them).
+    """
+
+    # (x, y) axes of the three planes: image plane, top view, side view.
+    PLANES = ((0, 1), (0, 2), (2, 1))
+
+    def __init__(self, in_channels: int, width: int = 32, grid: int = 32):
+        super().__init__()
+        self.grid = grid
+        self.point_mlp = _mlp1d([in_channels, width, 2 * width])
+        self.deep_mlp = _mlp1d([2 * width, 4 * width, 8 * width])
+        self.plane_cnn = nn.Sequential(
+            *_conv_bn_relu(2 * width, 2 * width, 1),
+            *_conv_bn_relu(2 * width, 4 * width, 2),
+            *_conv_bn_relu(4 * width, 8 * width, 2),
+        )
+        self.head = nn.Sequential(
+            nn.Linear(8 * width * (len(self.PLANES) + 1), 8 * width), nn.ReLU(),
+            nn.Linear(8 * width, 1),
+        )  # fmt: skip
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
+
+    def forward(self, points: Tensor) -> Tensor:
+        if points.ndim != 3 or points.shape[-1] < 3:
+            raise ValueError(f"points must be [B,N,C>=3], got {tuple(points.shape)}")
+        features = self.point_mlp(points.transpose(1, 2))  # [B,2w,N]
+        cells = self._plane_cells(points[..., :3])  # [B,3,N]
+        planes = torch.cat([self._splat(features, cells[:, p]) for p in range(3)])  # [3B,2w,R,R]
+        pooled = self.plane_cnn(planes).mean(dim=(2, 3)).split(points.shape[0])
+        global_point = self.deep_mlp(features).amax(dim=2)
+        return self.head(torch.cat([*pooled, global_point], dim=1)).squeeze(1)
+
+    def _plane_cells(self, xyz: Tensor) -> Tensor:
+        """Flat cell index ``[B,3,N]`` of each point on each plane (isotropic unit-cube scale)."""
+        low = xyz.amin(dim=1, keepdim=True)
+        extent = (xyz.amax(dim=1, keepdim=True) - low).amax(dim=2, keepdim=True)
+        unit = (xyz - low) / extent.clamp_min(1e-6)
+        ijk = (unit * self.grid).long().clamp(0, self.grid - 1)
+        return torch.stack([ijk[..., a] * self.grid + ijk[..., b] for a, b in self.PLANES], dim=1)
+
+    def _splat(self, features: Tensor, cells: Tensor) -> Tensor:
+        """Mean of the point features falling in each cell: ``[B,C,N]`` -> ``[B,C,R,R]``."""
+        batch, channels, _ = features.shape
+        index = cells[:, None].expand(-1, channels, -1)
+        total = features.new_zeros(batch, channels, self.grid * self.grid).scatter_add_(
+            2, index, features
+        )
+        count = features.new_zeros(batch, 1, self.grid * self.grid).scatter_add_(
+            2, cells[:, None], torch.ones_like(features[:, :1])
+        )
+        return (total / count.clamp_min(1.0)).view(batch, channels, self.grid, self.grid)
+
+
+class PCM(nn.Module):
+    """The two recovery networks and the official inference chain.
+
+    ``forward(depth_norm, focal_px) -> {"focal_scale": alpha [B], "shift": Delta [B]}`` for the
+    cloud of one normalised depth ``[B,1,H,W]`` and focal ``[B]`` (px): the training call.
+    """
+
+    def __init__(self, num_points: int = 4096, width: int = 32, grid: int = 32, seed: int = 0):
+        super().__init__()
+        self.num_points = num_points
+        self.seed = seed
+        self.shift_model = PointPlaneRegressor(3, width, grid)
+        self.focal_model = PointPlaneRegressor(5, width, grid)
+
+    def _points(self, depth_norm: Tensor, focal_px: Tensor, with_rays: bool) -> Tensor:
+        points, valid = point_cloud(depth_norm, focal_px, with_rays)
+        # Eval: the same subset every call, so inference is deterministic.
+        generator = None if self.training else torch.Generator().manual_seed(self.seed)
+        return sample_points(points, valid, self.num_points, generator)
+
+    def focal_scale(self, depth_norm: Tensor, focal_px: Tensor) -> Tensor:
+        """``alpha [B] = f_given / f_true``: divide ``focal_px`` by it to correct it."""
+        return self.focal_model(self._points(depth_norm, focal_px, True)).exp()
+
+    def depth_shift(self, depth_norm: Tensor, focal_px: Tensor) -> Tensor:
+        """``Delta [B]``: ``depth_norm - Delta`` is proportional to the true depth."""
+        return self.shift_model(self._points(depth_norm, focal_px, False))
+
+    def forward(self, depth_norm: Tensor, focal_px: Tensor) -> dict[str, Tensor]:
+        return {
+            "focal_scale": self.focal_scale(depth_norm, focal_px),
+            "shift": self.depth_shift(depth_norm, focal_px),
+        }
+
+    def recover(
+        self, depth: Tensor, fov_deg: float = INITIAL_FOV_DEG, max_shift: float = MAX_SHIFT
+    ) -> dict[str, Tensor]:
+        """The LeReS chain on depth ``[B,1,H,W]`` (up to scale and shift; ``<= 0`` = invalid).
+
+        Returns ``depth`` (normalised and shift-corrected, ``[B,1,H,W]``, floored at
+        ``MIN_SHIFTED_DEPTH`` where valid, 0 where invalid), ``focal_px`` ``[B]`` in pixels of this
+        map, ``shift`` ``[B]`` (normalised units, at most ``max_shift``).
+        """
+        mask = depth > 0
+        n = normalize_depth(depth, mask)
+        f0 = torch.full((depth.shape[0],), fov_focal_px(depth.shape[-2], fov_deg), device=n.device)
+        f1 = f0 / self.focal_scale(n, f0)
+        shift = self.depth_shift(n, f1).clamp(max=max_shift)
+        shifted = n - shift.view(-1, 1, 1, 1)
+        f2 = f1 / self.focal_scale(torch.where(mask, shifted, torch.zeros_like(n)), f1)
+        shifted = torch.where(mask, shifted.clamp_min(MIN_SHIFTED_DEPTH), torch.zeros_like(n))
+        return {"depth": shifted, "focal_px": f2, "shift": shift}
+
+
+def pcm_training_pair(
+    depth: Tensor,
+    focal_px: Tensor,
+    mask: Tensor | None = None,
+    *,
+    shift_range: tuple[float, float] = (-0.25, 0.8),
+    scale_range: tuple[float, float] = (0.6, 1.25),
+    generator: torch.Generator | None = None,
+) -> dict[str, Tensor]:
+    """PCM inputs with a known focal error and depth shift, from true depth and focal.
+
+    The official normalisation erases any added shift (it subtracts the minimum), so the only
+    freedom an affine-invariant prediction leaves is its scale ``s``: ``n = normalize(s d)`` and
+    ``n - Delta = s d / (s q + 0.5)`` with ``Delta = (0.5 - s m) / (s q + 0.5)``, ``m = min d``,
+    ``q = p98(d - m)``. We draw ``Delta`` (clipped to what a positive ``s`` can reach,
+    ``-m/q < Delta < 1``), solve ``s = 0.5 (1 - Delta) / (Delta q + m)`` and draw
+    ``alpha = f_given / f_true``.
+
+    Args:
+        depth: ``[B,1,H,W]`` true depth (metric, or any scale); mask: valid pixels (``depth > 0``).
+        focal_px: ``[B]`` true focal in pixels of this map (``K[0,0]``).
+
+    Returns:
+        ``depth_norm [B,1,H,W]`` and ``focal_px [B]`` (the perturbed inputs for ``PCM.forward``),
+        targets ``focal_scale [B]`` and ``shift [B]``.
+    """
+    mask = depth > 0 if mask is None else mask
+    batch = depth.shape[0]
+    uniform = torch.rand(2, batch, generator=generator).to(depth.device)
+    shifts, norms = [], []
+    for b in range(batch):
+        valid = depth[b][mask[b]]
+        low = valid.min()
+        spread = torch.quantile(valid - low, NORMALISE_PERCENTILE / 100.0).clamp_min(1e-6)
+        lo = max(shift_range[0], float(-0.95 * low / spread))
+        hi = min(shift_range[1], 0.95)
+        shift = lo + (hi - lo) * uniform[0, b]
+        scale = 0.5 * (1 - shift) / (shift * spread + low)
+        norms.append(normalize_depth((depth[b : b + 1] * scale), mask[b : b + 1]))
+        shifts.append(shift)
+    focal_scale = scale_range[0] + (scale_range[1] - scale_range[0]) * uniform[1]
+    return {
+        "depth_norm": torch.cat(norms),
+        "focal_px": focal_px * focal_scale,
+        "focal_scale": focal_scale,
+        "shift": torch.stack(shifts),
+    }
+
+
+def pcm_loss(prediction: dict[str, Tensor], target: dict[str, Tensor]) -> Tensor:
+    """Per-sample L1 on both recovered factors, ``[B]`` (the paper's PCM loss)."""
+    return (prediction["focal_scale"] - target["focal_scale"]).abs() + (
+        prediction["shift"] - target["shift"]
+    ).abs()
+
+
+class LeReSPCM(nn.Module):
+    """A depth network followed by the PCM chain; predicts the shift-corrected log-depth.
+
+    ``forward(image [B,3,H,W] RGB in [0,1]) -> log_depth [B,1,H,W]``: log of the normalised,
+    shift-corrected depth (still up to one scale). :meth:`infer` also returns the focal length in
+    pixels of the input image and the shift. The depth network is any gp2 model
+    (``leres_resnext101`` by default); its depth is ``exp(log_depth)``, which for the official
+    LeReS output is exactly the official ``d - min d + 0.01``.
+    """
+
+    output_space = "log_depth"
+
+    def __init__(
+        self, depth_model: nn.Module, pcm: PCM, fov_deg: float = INITIAL_FOV_DEG,
+        max_shift: float = MAX_SHIFT,
+    ):  # fmt: skip
+        super().__init__()
+        self.depth_model = depth_model
+        self.pcm = pcm
+        self.fov_deg = fov_deg
+        self.max_shift = max_shift
+        self.config: dict[str, Any] = {}
+
+    @property
+    def channels_last(self) -> bool:
+        return getattr(self.depth_model, "channels_last", False)
+
+    @channels_last.setter
+    def channels_last(self, value: bool) -> None:
+        if hasattr(self.depth_model, "channels_last"):
+            self.depth_model.channels_last = value
+
+    def infer(self, image: Tensor) -> dict[str, Tensor]:
+        """``depth``/``log_depth`` ``[B,1,H,W]``, ``focal_px`` ``[B]``, ``shift`` ``[B]``."""
+        _check_image(image)
+        depth = self.depth_model(image).exp()
+        out = self.pcm.recover(depth, self.fov_deg, self.max_shift)
+        out["log_depth"] = torch.log(out["depth"].clamp_min(MIN_SHIFTED_DEPTH))
+        return out
+
+    def forward(self, image: Tensor) -> Tensor:
+        return self.infer(image)["log_depth"]
+
+
+@MODELS.register("leres_pcm")
+def leres_pcm(
+    pretrained: str | None = None,
+    depth_model: str = "leres_resnext101",
+    num_points: int = 4096,
+    width: int = 32,
+    grid: int = 32,
+    fov_deg: float = INITIAL_FOV_DEG,
+    max_shift: float = MAX_SHIFT,
+) -> LeReSPCM:
+    """LeReS + PCM: ``depth_model`` (a registered preset; ``pretrained`` goes to its backbone)
+    followed by focal -> shift -> focal recovery. The PCM starts at the identity until trained."""
+    net = build_model(depth_model, pretrained=pretrained)
+    return LeReSPCM(net, PCM(num_points, width, grid), fov_deg, max_shift)
