@@ -251,3 +251,14 @@ def test_bit_depths_are_asserted(tmp_path):
     assert cv2.imwrite(str(rd_file), np.full((12, 16), 7000, np.uint16))  # a 16-bit "RD"
     with pytest.raises(SampleReadError, match="uint8"):
         build_dataset("redweb", redweb["root"], "train")[0]
+
+
+def test_zbuffer_keeps_the_nearest_depth_per_pixel():
+    rng = np.random.default_rng(0)
+    flat = rng.integers(0, 50, 400)
+    depth = rng.uniform(0.1, 9.0, 400).astype(np.float32)
+    expected = np.zeros(60, np.float32)
+    for pixel in range(60):
+        hits = depth[flat == pixel]
+        expected[pixel] = hits.min() if hits.size else 0.0
+    np.testing.assert_array_equal(nyu_raw.zbuffer_nearest(flat, depth, 60), expected)

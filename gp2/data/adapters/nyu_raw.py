@@ -138,26 +138,45 @@ def raw_to_depth_m(raw: np.ndarray) -> np.ndarray:
     return np.clip(np.nan_to_num(depth, nan=0.0, posinf=MAX_DEPTH_M), 0.0, MAX_DEPTH_M)
 
 
+@functools.lru_cache(maxsize=2)
+def _rotated_rays(width: int, height: int) -> np.ndarray:
+    """``R @ K_depth^-1 [u, v, 1]`` for every depth pixel, [3, H*W] float64: a depth pixel at
+    z lands at ``z * ray + T`` in the RGB camera."""
+    v, u = np.indices((height, width)).reshape(2, -1)
+    rays = np.stack([(u - K_DEPTH[0, 2]) / K_DEPTH[0, 0], (v - K_DEPTH[1, 2]) / K_DEPTH[1, 1]])
+    return R_DEPTH_TO_RGB @ np.concatenate([rays, np.ones((1, u.size))])
+
+
 def register_depth_to_rgb(raw: np.ndarray) -> np.ndarray:
     """Raw Kinect frame (byte-swapped) -> depth in metres on the undistorted RGB grid."""
     height, width = raw.shape
     noise = undistort((raw >= 2047).astype(np.float32) * 255.0, "depth") > 0
     raw_u = undistort(raw.astype(np.float32), "depth").astype(np.float64)
     raw_u[(raw_u < MIN_RAW) | noise] = 2047
-    z = raw_to_depth_m(raw_u)
-    v, u = np.nonzero(z > 0)
-    zs = z[v, u]
-    points = np.stack(
-        [(u - K_DEPTH[0, 2]) * zs / K_DEPTH[0, 0], (v - K_DEPTH[1, 2]) * zs / K_DEPTH[1, 1], zs]
-    )
-    moved = R_DEPTH_TO_RGB @ points + T_DEPTH_TO_RGB[:, None]
-    x = np.round(moved[0] * K_RGB[0, 0] / moved[2] + K_RGB[0, 2]).astype(np.int64)
-    y = np.round(moved[1] * K_RGB[1, 1] / moved[2] + K_RGB[1, 2]).astype(np.int64)
+    z = raw_to_depth_m(raw_u).reshape(-1)
+    keep = np.flatnonzero(z > 0)
+    z, rays = z[keep], _rotated_rays(width, height)[:, keep]
+    depth_rgb = z * rays[2] + T_DEPTH_TO_RGB[2]
+    x = np.rint((z * rays[0] + T_DEPTH_TO_RGB[0]) / depth_rgb * K_RGB[0, 0] + K_RGB[0, 2])
+    y = np.rint((z * rays[1] + T_DEPTH_TO_RGB[1]) / depth_rgb * K_RGB[1, 1] + K_RGB[1, 2])
     inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-    out = np.full((height, width), np.inf)
-    np.minimum.at(out, (y[inside], x[inside]), zs[inside])  # z-buffer: nearest wins
-    out[np.isinf(out)] = 0.0
-    return out.astype(np.float32)
+    flat = y[inside].astype(np.int64) * width + x[inside].astype(np.int64)
+    # The toolbox keeps the depth camera's z (not the RGB camera's) as the value.
+    nearest = zbuffer_nearest(flat, z[inside].astype(np.float32), height * width)
+    return nearest.reshape(height, width)
+
+
+def zbuffer_nearest(flat: np.ndarray, depth: np.ndarray, size: int) -> np.ndarray:
+    """Per target pixel the smallest of the positive float32 ``depth`` values landing on it
+    (0 where none): one int64 sort of (pixel << 32 | depth bits), since positive floats order
+    like their bit patterns; ~5x faster than ``np.minimum.at``, and exact."""
+    keys = np.sort((flat.astype(np.int64) << 32) | depth.view(np.uint32).astype(np.int64))
+    pixel = keys >> 32
+    first = np.ones(keys.size, dtype=bool)
+    first[1:] = pixel[1:] != pixel[:-1]
+    out = np.zeros(size, dtype=np.float32)
+    out[pixel[first]] = (keys[first] & 0xFFFFFFFF).astype(np.uint32).view(np.float32)
+    return out
 
 
 def synced_frames(scene: Path) -> list[tuple[str, str]]:
