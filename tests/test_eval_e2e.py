@@ -12,9 +12,9 @@ import torch
 from fixtures.eval_datasets import WRITERS, write_fixture
 
 from gp2.data import build_dataset
-from gp2.evaluation import DEPTH_METRICS
+from gp2.evaluation import DEPTH_METRICS, evaluate_model
 from gp2.evaluation.pointcloud import read_ply
-from gp2.models import build_model, save_model
+from gp2.models import build_model, load_model, save_model
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 DATASETS = sorted(WRITERS) + ["synthetic"]  # synthetic: procedural, no root
@@ -194,3 +194,31 @@ def test_visualize_writes_panels_and_point_clouds(world, tmp_path):
     points, colors = read_ply(tmp_path / name / f"{sample_id}_gt.ply")
     assert len(points) == int(truth["mask"][sample_id].sum()) == len(colors)
     assert (tmp_path / name / f"{sample_id}_points.png").is_file()
+
+
+def test_evaluate_model_api_matches_the_cli_and_restores_train_mode(world):
+    model = load_model(world["base"] / "tiny.pt").train()
+    dataset = build_dataset("synthetic", root=None, split="test", **SYNTHETIC)
+    result = evaluate_model(model, dataset, progress=False, short_side=64, return_rows=True)
+    assert model.training
+    cli = json.loads((world["out"] / "summary.json").read_text())["synthetic"]
+    assert result["num_samples"] == cli["num_samples"] == 2
+    for alignment in ("uts", "utss"):
+        assert result[alignment] == pytest.approx(cli[alignment], rel=1e-6)
+    assert [r["id"] for r in result["rows"]] == world["truths"]["synthetic"]["ids"]
+    assert (
+        evaluate_model(model, dataset, max_samples=1, progress=False, short_side=64)["num_samples"]
+        == 1
+    )
+
+
+def test_model_and_weights_mode_scores_like_the_checkpoint(world, tmp_path):
+    state = torch.load(world["base"] / "tiny.pt", weights_only=True)["model"]
+    torch.save(state, tmp_path / "bare_state.pt")
+    data = ["--datasets", "synthetic", "--synthetic-num", "2", "--synthetic-size", "64x96"]
+    weights = ["--weights", str(tmp_path / "bare_state.pt"), "--out", str(tmp_path)]
+    argv = [*data, *weights, "--model", "tiny_lrn"]
+    assert eval_script.main([*argv, "--short-side", "64", "--no-progress"]) == 0
+    assert _csv(tmp_path / "synthetic.csv") == _csv(world["out"] / "synthetic.csv")
+    with pytest.raises(ValueError, match="do not fit model 'small_lrn'"):
+        eval_script.main([*data, *weights, "--model", "small_lrn"])

@@ -25,7 +25,13 @@ from torch import Tensor
 from tqdm import tqdm
 
 from gp2.data.io import SampleReadError, read_pfm, read_png_uint16
-from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS, depth_metrics, mean_over_images
+from gp2.evaluation.metrics import (
+    DEPTH_METRICS,
+    MIN_VALID_PIXELS,
+    POINT_METRICS,
+    depth_metrics,
+    mean_over_images,
+)
 from gp2.evaluation.protocols import (
     ALIGNMENTS,
     DEFAULT_ALIGNMENT,
@@ -341,7 +347,7 @@ def summarize(rows: list[dict[str, Any]], protocol: Protocol, space: str) -> dic
         for alignment in ALIGNMENTS
     }
     summary["num_samples"] = len(rows)
-    summary["num_scored"] = sum(1 for r in rows if r["num_valid"] > 10)
+    summary["num_scored"] = sum(1 for r in rows if r["num_valid"] > MIN_VALID_PIXELS)
     summary["default_alignment"] = DEFAULT_ALIGNMENT[space]
     summary["headline"] = protocol.headline
     return summary
