@@ -63,12 +63,20 @@ def read_png_uint16(path: str | Path) -> np.ndarray:
 
 
 def read_png_uint8(path: str | Path, channels: int = 1) -> np.ndarray:
-    """An 8-bit PNG/JPEG as ``uint8 [H,W]`` (``channels=1``) or ``[H,W,3]`` BGR->RGB."""
-    flags = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
-    image = _imread(path, flags)
+    """An 8-bit PNG/JPEG as ``uint8 [H,W]`` (``channels=1``) or ``[H,W,3]`` BGR->RGB.
+
+    Decoded unchanged first, so a 16-bit file is an error rather than silently cut to 8 bits.
+    """
+    image = _imread(path, cv2.IMREAD_UNCHANGED)
     if image.dtype != np.uint8:
         raise SampleReadError(path, f"expected an 8-bit image, got dtype {image.dtype}")
-    return image if channels == 1 else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[:, :, :3]
+    if channels == 1:
+        return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def write_png_uint16(path: str | Path, values: np.ndarray) -> None:
