@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -125,3 +127,13 @@ def test_log_median_shift_equals_geometry_align_log_median():
     valid[2] = False  # an image without valid pixels
     got = log_median_shift(log_pred, depth, valid)
     assert torch.equal(got, geometry.align_log_median(log_pred, depth, valid))
+
+
+def test_affine_disparity_with_non_positive_far_pixels_is_scored_under_utss():
+    disparity = 2.0 / _scene()["target"] - 0.3  # a negative shift: far pixels fall below 0
+    assert (disparity <= 0).any() and (disparity > 0).float().mean() > 0.5
+    row = _score(disparity, "disparity")
+    assert row["utss_rel"] == pytest.approx(0, abs=1e-5)
+    assert math.isfinite(row["uts_rel"]) and row["uts_rel"] > 0.05
+    with pytest.raises(ValueError, match="s0.*> 0 at most pixels"):
+        _score(-disparity, "disparity")

@@ -215,16 +215,21 @@ def check_prediction(values: Tensor, space: str, gt_size: tuple[int, int], sampl
         )
     if not bool(torch.isfinite(squeezed).all()):
         raise ValueError(f"sample {sample_id}: prediction holds NaN or inf values")
-    if space in ("depth", "disparity") and not bool((squeezed > 0).all()):
+    positive = float((squeezed > 0).float().mean())
+    # Depth must be positive everywhere; an affine-invariant disparity (MiDaS, DPT) may dip to
+    # <= 0 where it is far, but a map mostly <= 0 is log values or the wrong sign.
+    if (space == "depth" and positive < 1.0) or (space == "disparity" and positive < 0.5):
         raise ValueError(
-            f"sample {sample_id}: a {space} prediction must be > 0 everywhere, but its minimum is "
-            f"{float(squeezed.min()):.4g}. Log values? Pass the right --space "
+            f"sample {sample_id}: a {space} prediction must be > 0 "
+            f"{'everywhere' if space == 'depth' else 'at most pixels'}, but {100 * positive:.1f} % "
+            f"are (minimum {float(squeezed.min()):.4g}). Log values? Pass the right --space "
             f"(one of {', '.join(PREDICTION_SPACES)})."
         )
 
 
 def log_depth_and_disparity(values: Tensor, space: str) -> tuple[Tensor, Tensor]:
-    """The log-depth (for UTS) and disparity (for UTSS) a prediction in ``space`` stands for."""
+    """The log-depth (for UTS) and disparity (for UTSS) a prediction in ``space`` stands for
+    (a ``disparity`` map needs some positive values, as :func:`check_prediction` ensures)."""
     if space == "log_depth":
         return values, torch.exp(-values)
     if space == "log_disparity":
@@ -232,7 +237,10 @@ def log_depth_and_disparity(values: Tensor, space: str) -> tuple[Tensor, Tensor]
     if space == "depth":
         return torch.log(values), 1.0 / values
     if space == "disparity":
-        return -torch.log(values), values
+        # UTS needs a log: pixels at <= 0 count as the farthest positive disparity of the map
+        # (UTSS, the default alignment for disparity, uses the values as they are).
+        floor = values[values > 0].min()
+        return -torch.log(values.clamp(min=float(floor))), values
     raise ValueError(f"unknown prediction space {space!r}; use one of {PREDICTION_SPACES}")
 
 
