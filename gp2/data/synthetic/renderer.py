@@ -29,14 +29,30 @@ def camera_rays(camera: Camera, height: int, width: int) -> np.ndarray:
     return rays.astype(RAY_DTYPE)
 
 
+CLIP_NEAR_M = 1e-3  # no surface comes this close to a camera (objects keep 0.45 m clear)
+
+
+def _clip_to_front(cam: np.ndarray) -> np.ndarray:
+    """Camera-frame points ``[N,3]`` whose hull is the part of their hull with z >= near:
+    the points in front, plus where each segment between a front and a back point crosses."""
+    z = cam[:, 2]
+    front, back = cam[z >= CLIP_NEAR_M], cam[z < CLIP_NEAR_M]
+    if not len(back):
+        return front
+    f, b = front[:, None, :], back[None, :, :]
+    w = (CLIP_NEAR_M - f[..., 2:]) / (b[..., 2:] - f[..., 2:])
+    return np.concatenate([front, (f + w * (b - f)).reshape(-1, 3)])
+
+
 def _screen_rect(hull: np.ndarray | None, camera: Camera, height: int, width: int):
-    """Pixel rectangle ``(v0, v1, u0, u1)`` that holds the projection of a convex hull ``[N,3]``;
-    the whole image when the hull reaches behind the camera; ``None`` when off-screen."""
+    """Pixel rectangle ``(v0, v1, u0, u1)`` holding the projection of the part of a convex hull
+    ``[N,3]`` (world) in front of the camera; ``None`` when nothing of it can be on screen."""
     if hull is None:
         return 0, height, 0, width
     cam = (hull - camera.position) @ camera.rotation  # rows: camera-frame points
-    if cam[:, 2].min() <= 0.05:
-        return 0, height, 0, width
+    if cam[:, 2].max() < CLIP_NEAR_M:
+        return None
+    cam = _clip_to_front(cam)
     k = camera.intrinsics
     us = k[0, 0] * cam[:, 0] / cam[:, 2] + k[0, 2]
     vs = k[1, 1] * cam[:, 1] / cam[:, 2] + k[1, 2]
@@ -68,30 +84,41 @@ def cast(scene: Scene, camera: Camera, rays: np.ndarray):
     return depth, shape_index, face
 
 
+def gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[:, idx]`` for ``[C, N]`` arrays and sorted unique ``idx`` (``np.take`` is ~5x faster
+    than fancy indexing; taking every column is the array itself)."""
+    return a if idx.size == a.shape[1] else np.take(a, idx, axis=1)
+
+
+def scatter(dst: np.ndarray, idx: np.ndarray, src) -> None:
+    """``dst[:, idx] = src`` for sorted unique ``idx``, row by row (~3x faster than 2-D fancy
+    assignment)."""
+    every = idx.size == dst.shape[1]
+    for k in range(dst.shape[0]):
+        if every:
+            dst[k] = src[k]
+        else:
+            dst[k][idx] = src[k]
+
+
 def _segments(labels: np.ndarray):
-    """``(label, indices)`` for every non-negative label of a flat int array."""
-    order = np.argsort(labels, kind="stable")
-    sorted_labels = labels[order]
-    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
-    ends = np.r_[starts[1:], labels.size]
-    for s, e in zip(starts, ends):
-        if sorted_labels[s] >= 0:
-            yield int(sorted_labels[s]), order[s:e]
+    """``(label, indices)`` for every non-negative label present in a flat int array."""
+    counts = np.bincount(labels + 1)
+    for label in np.flatnonzero(counts[1:]):
+        yield int(label), np.flatnonzero(labels == label)
 
 
 def surface_attributes(scene: Scene, points, dirs, shape_index, face):
-    """Per hit pixel (flat): world normals facing the ray ``[3,M]``, plane ids, material ids."""
-    normals = np.zeros_like(points)
-    plane_id = np.full(shape_index.shape, -1, np.int64)
-    material = np.zeros(shape_index.shape, np.int64)
+    """Per hit pixel (flat): unit world normals facing the ray ``[3,M]``, plane ids, materials."""
+    normals = np.empty_like(points)
+    plane_id = np.empty(shape_index.shape, np.int64)
+    material = np.empty(shape_index.shape, np.int64)
     for i, idx in _segments(shape_index):
         shape, f = scene.shapes[i], face[idx]
-        n = shape.normal(points[:, idx], f)
-        normals[:, idx] = n / np.sqrt(dot(n, n))
+        scatter(normals, idx, shape.normal(gather(points, idx), f))
         plane_id[idx] = np.asarray(shape.plane_ids)[f]
         material[idx] = np.asarray(shape.materials)[f]
-    facing_away = dot(normals, dirs) > 0
-    normals[:, facing_away] *= -1.0
+    normals *= np.where(dot(normals, dirs) > 0, -1.0, 1.0).astype(normals.dtype)
     return normals, plane_id, material
 
 
@@ -113,7 +140,7 @@ def shadow_visibility(scene: Scene, points, shape_index) -> np.ndarray:
             (cos_point >= cos_cone) & (dist > w_len - radius) & (shape_index != j) & (visible > 0)
         )
         if candidates.size:
-            t, _ = shape.hit(points[:, candidates], to_light[:, candidates])
+            t, _ = shape.hit(gather(points, candidates), gather(to_light, candidates))
             visible[candidates[t < 1.0]] = 0.0
     return visible
 
@@ -128,11 +155,14 @@ def sky_colour(scene: Scene, dirs: np.ndarray, clouds: bool = True) -> np.ndarra
     return base + (1.0 - base) * (0.5 * np.clip(cover - 0.5, 0.0, 1.0))
 
 
-def shade(scene: Scene, points, normals, material, shape_index, shadows: bool) -> np.ndarray:
-    """Lambertian RGB ``[3,M]``: textured albedo x (ambient + direct x cosine x shadow)."""
+def shade(scene: Scene, points, normals, material, shape_index, footprint_m, shadows: bool):
+    """Lambertian RGB ``[3,M]``: textured albedo x (ambient + direct x cosine x shadow);
+    ``footprint_m`` is the pixel size in metres at each point (texture anti-aliasing)."""
     albedo = np.zeros_like(points)
     for m, idx in _segments(material):
-        albedo[:, idx] = texture_albedo(scene.materials[m], points[:, idx], scene.noise_table)
+        foot = gather(footprint_m[None], idx)[0]
+        colour = texture_albedo(scene.materials[m], gather(points, idx), scene.noise_table, foot)
+        scatter(albedo, idx, colour)
     to_light = scene.light_position.astype(points.dtype)[:, None] - points
     dist2 = dot(to_light, to_light)
     cosine = np.maximum(dot(normals, to_light) / np.sqrt(dist2), 0.0)
@@ -150,32 +180,33 @@ def render_view(scene: Scene, camera: Camera, height: int, width: int, shadows: 
     depth, shape_index, face = cast(scene, camera, rays)
     hit = np.flatnonzero(np.isfinite(depth))
     dirs = rays.reshape(3, -1)
-    dirs_hit, t = dirs[:, hit], depth.reshape(-1)[hit]
+    dirs_hit, t = gather(dirs, hit), gather(depth.reshape(1, -1), hit)[0]
     points = camera.position.astype(RAY_DTYPE)[:, None] + t * dirs_hit
-    idx_hit = shape_index.reshape(-1)[hit]
-    normals_w, plane_hit, material = surface_attributes(
-        scene, points, dirs_hit, idx_hit, face.reshape(-1)[hit]
-    )
-    colour = shade(scene, points, normals_w, material, idx_hit, shadows)
+    idx_hit = gather(shape_index.reshape(1, -1), hit)[0]
+    face_hit = gather(face.reshape(1, -1), hit)[0]
+    normals_w, plane_hit, material = surface_attributes(scene, points, dirs_hit, idx_hit, face_hit)
+    footprint_m = t * (1.0 / float(camera.intrinsics[0, 0]))
+    colour = shade(scene, points, normals_w, material, idx_hit, footprint_m, shadows)
     if math.isfinite(scene.haze_m):
         ray_len = t * np.sqrt(dot(dirs_hit, dirs_hit))
         haze = ray_len / (ray_len + scene.haze_m)
         colour = colour + (sky_colour(scene, dirs_hit, clouds=False) - colour) * haze
-    image = np.empty((3, height * width))
-    image[:, hit] = colour
+    image = np.empty((3, height * width), np.float32)
+    scatter(image, hit, colour)
     miss = np.flatnonzero(~np.isfinite(depth.reshape(-1)))
     if miss.size:
-        image[:, miss] = sky_colour(scene, dirs[:, miss])
+        scatter(image, miss, sky_colour(scene, gather(dirs, miss)))
     r = camera.rotation
-    normals = np.zeros((3, height * width))
-    for i in range(3):  # camera frame = R^T world
-        normals[i, hit] = r[0, i] * normals_w[0] + r[1, i] * normals_w[1] + r[2, i] * normals_w[2]
+    normals = np.zeros((3, height * width), np.float32)
+    camera_normals = [r[0, i] * normals_w[0] + r[1, i] * normals_w[1] + r[2, i] * normals_w[2]
+                      for i in range(3)]  # fmt: skip
+    scatter(normals, hit, camera_normals)  # camera frame = R^T world
     plane_id = np.full(height * width, -1, np.int64)
-    plane_id[hit] = plane_hit
+    scatter(plane_id[None], hit, plane_hit[None])
     return {
-        "image": np.clip(image, 0.0, 1.0).T.reshape(height, width, 3).astype(np.float32),
+        "image": np.ascontiguousarray(np.clip(image, 0.0, 1.0).T.reshape(height, width, 3)),
         "depth": depth.astype(np.float32),
         "mask": np.isfinite(depth) & (depth > NEAR_M) & (depth < FAR_M),
-        "normals": normals.T.reshape(height, width, 3).astype(np.float32),
+        "normals": np.ascontiguousarray(normals.T.reshape(height, width, 3)),
         "plane_id": plane_id.reshape(height, width),
     }

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from gp2.data.synthetic.shapes import Box, Cylinder, Ground, Panel, Room, Shape, Sphere
+from gp2.data.synthetic.shapes import Box, Cylinder, Ground, Panel, Room, Shape, Sphere, cross
 from gp2.data.synthetic.textures import NOISE_PERIOD, TEXTURE_NAMES, Material, random_rotation
 
 KINDS = ("indoor", "outdoor")
@@ -36,7 +36,7 @@ class SceneConfig:
         shadows: cast shadows from the scene's light.
     """
 
-    num_objects: tuple[int, int] = (3, 8)
+    num_objects: tuple[int, int] = (4, 10)
     num_buildings: tuple[int, int] = (3, 10)
     object_size_m: tuple[float, float] = (0.25, 1.2)
     textures: tuple[str, ...] = tuple(t for t in TEXTURE_NAMES if t != "plain")
@@ -144,7 +144,7 @@ def sample_camera(
         [math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)]
     )
     right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-    down = np.cross(forward, right)
+    down = cross(forward, right)
     right, down = (
         math.cos(roll) * right + math.sin(roll) * down,
         math.cos(roll) * down - math.sin(roll) * right,
@@ -163,24 +163,20 @@ class _Builder:
         self.num_planes = 0
 
     def material(self, frequency_scale: float = 1.0) -> int:
-        rng, cfg = self.look, self.config
-        kind = cfg.textures[int(rng.integers(len(cfg.textures)))]
-        if rng.uniform() < cfg.plain_fraction:
+        """A new random material; returns its index. One draw of 12 uniforms and 4 normals
+        (rng calls dominate scene sampling)."""
+        cfg = self.config
+        u = self.look.random(12)
+        kind = cfg.textures[min(int(u[0] * len(cfg.textures)), len(cfg.textures) - 1)]
+        if u[1] < cfg.plain_fraction:
             kind = "plain"
-        low, high = cfg.texture_frequency
-        freq = math.exp(float(rng.uniform(math.log(low), math.log(high)))) * frequency_scale
-        colour_a = rng.uniform(0.08, 0.95, size=3)
-        colour_b = np.clip(colour_a * rng.uniform(0.2, 0.8) + rng.uniform(-0.2, 0.4, 3), 0, 1)
-        self.materials.append(
-            Material(
-                kind,
-                freq,
-                random_rotation(rng),
-                rng.uniform(0, NOISE_PERIOD, 3),
-                colour_a,
-                colour_b,
-            )
-        )
+        low, high = math.log(cfg.texture_frequency[0]), math.log(cfg.texture_frequency[1])
+        freq = math.exp(low + (high - low) * float(u[2])) * frequency_scale
+        colour_a = 0.08 + 0.87 * u[3:6]
+        colour_b = np.clip(colour_a * (0.2 + 0.6 * u[6]) - 0.2 + 0.6 * u[7:10], 0.0, 1.0)
+        offset = NOISE_PERIOD * np.array([u[10], u[11], u[0]])
+        rotation = random_rotation(self.look)
+        self.materials.append(Material(kind, freq, rotation, offset, colour_a, colour_b))
         return len(self.materials) - 1
 
     def planes(self, count: int) -> tuple[int, ...]:
@@ -237,6 +233,18 @@ def _clear_of(shape: Shape, point: np.ndarray, margin_m: float) -> bool:
     return float(np.sqrt(np.sum((centre - point) ** 2))) > radius + margin_m
 
 
+def _view_angle(rng: np.random.Generator, camera: Camera, in_view: float) -> float:
+    """A ground-plane direction (radians): inside the camera's horizontal field of view with
+    probability ``in_view`` (so that most objects are seen), else anywhere (shadows, clutter)."""
+    forward = camera.rotation[:, 2]
+    yaw = math.atan2(float(forward[1]), float(forward[0]))
+    half_fov = math.atan(camera.intrinsics[0, 2] / camera.intrinsics[0, 0]) + math.radians(10)
+    spread = float(rng.uniform(-1.0, 1.0))
+    if rng.uniform() < in_view:
+        return yaw + spread * half_fov
+    return yaw + spread * math.pi
+
+
 def _add_objects(b: _Builder, count: int, draw_xy, size_scale: float, camera_xyz: np.ndarray):
     for _ in range(count):
         for _attempt in range(8):
@@ -264,9 +272,15 @@ def sample_indoor(rng, look, config: SceneConfig, height: int, width: int):
             rng.uniform(0.8, min(2.0, size[2] - 0.4)),
         ]
     )
-    camera = sample_camera(rng, height, width, eye, (-35.0, 15.0), config.hfov_deg, size[:2] / 2)
+    camera = sample_camera(rng, height, width, eye, (-40.0, 10.0), config.hfov_deg, size[:2] / 2)
     num = int(rng.integers(config.num_objects[0], config.num_objects[1] + 1))
-    _add_objects(b, num, lambda: rng.uniform(0.3, size[:2] - 0.3), 1.0, eye)
+
+    def draw_xy() -> np.ndarray:
+        angle, dist = _view_angle(rng, camera, 0.75), float(rng.uniform(1.2, 7.0))
+        xy = eye[:2] + dist * np.array([math.cos(angle), math.sin(angle)])
+        return np.clip(xy, 0.3, size[:2] - 0.3)
+
+    _add_objects(b, num, draw_xy, 1.0, eye)
     light = np.array(
         [
             rng.uniform(0.3, size[0] - 0.3),
@@ -292,14 +306,15 @@ def sample_outdoor(rng, look, config: SceneConfig, height: int, width: int):
     for _ in range(int(rng.integers(config.num_buildings[0], config.num_buildings[1] + 1))):
         half = np.array([rng.uniform(2.0, 8.0), rng.uniform(2.0, 8.0), rng.uniform(1.5, 15.0)])
         reach = float(np.hypot(half[0], half[1]))
-        dist = float(rng.uniform(reach + 2.0, max(reach + 2.0, ground_radius - 2.0 - reach)))
-        angle = float(rng.uniform(0, 2 * math.pi))
+        near, far = reach + 6.0, max(reach + 6.0, ground_radius - 2.0 - reach)
+        dist = near + (far - near) * math.sqrt(float(rng.uniform()))  # uniform over the area
+        angle = _view_angle(rng, camera, 0.5)
         centre = np.array([dist * math.cos(angle), dist * math.sin(angle), half[2]])
         yaw = float(rng.uniform(0, math.pi))
         b.shapes.append(Box(b.face_materials(6), b.planes(6), centre=centre, half=half, yaw=yaw))
 
     def draw_xy() -> np.ndarray:
-        dist, angle = float(rng.uniform(2.0, 30.0)), float(rng.uniform(0, 2 * math.pi))
+        dist, angle = float(rng.uniform(2.0, 30.0)), _view_angle(rng, camera, 0.8)
         return np.array([dist * math.cos(angle), dist * math.sin(angle)])
 
     num = int(rng.integers(config.num_objects[0], config.num_objects[1] + 1))

@@ -23,6 +23,13 @@ def dot(a, b) -> np.ndarray:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (``np.cross`` costs ~30x more on tiny inputs)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _safe_div(num, den) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         return num / den
@@ -45,9 +52,11 @@ def _first_hit(t: np.ndarray) -> np.ndarray:
 def axis_face_normal(face: np.ndarray, cos: float = 1.0, sin: float = 0.0) -> np.ndarray:
     """Normals ``[3, M]`` of box faces: face ``2k`` is +axis ``k``, ``2k+1`` is -axis ``k``,
     axes turned by the yaw whose cosine and sine are given."""
-    axis, sign = face // 2, 1.0 - 2.0 * (face % 2)
-    nx, ny, nz = sign * (axis == 0), sign * (axis == 1), sign * (axis == 2)
-    return np.stack((cos * nx - sin * ny, sin * nx + cos * ny, nz))
+    table = np.array(
+        [[cos, sin, 0], [-cos, -sin, 0], [-sin, cos, 0], [sin, -cos, 0], [0, 0, 1], [0, 0, -1]],
+        np.float32,
+    )
+    return np.take(table, face, axis=0).T
 
 
 @dataclass
@@ -93,7 +102,8 @@ class Sphere(Shape):
         return t, np.zeros(np.shape(t), np.int64)
 
     def normal(self, p, face):
-        return (p - self.centre[:, None]) / self.radius
+        n = p - self.centre.astype(p.dtype)[:, None]
+        return n / np.sqrt(dot(n, n))
 
     def bound(self):
         return self.centre, self.radius
@@ -207,8 +217,10 @@ class Cylinder(Shape):
 
     def normal(self, p, face):
         side = face == 0
-        nx = np.where(side, (p[0] - self.base[0]) / self.radius, 0.0)
-        ny = np.where(side, (p[1] - self.base[1]) / self.radius, 0.0)
+        dx, dy = p[0] - float(self.base[0]), p[1] - float(self.base[1])
+        length = np.sqrt(dx * dx + dy * dy)
+        nx = np.where(side, dx / length, 0.0)
+        ny = np.where(side, dy / length, 0.0)
         nz = np.where(side, 0.0, np.where(face == 1, 1.0, -1.0))
         return np.stack((nx, ny, nz))
 
@@ -232,7 +244,7 @@ class Panel(Shape):
     half_v: float = 0.5
 
     def __post_init__(self) -> None:
-        n = np.cross(self.axis_u, self.axis_v)
+        n = cross(self.axis_u, self.axis_v)
         self._normal = n / np.sqrt(dot(n, n))
 
     def hit(self, o, d):

@@ -110,11 +110,22 @@ TEXTURES: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
 TEXTURE_NAMES = tuple(TEXTURES)
 
 
-def texture_albedo(material: Material, points: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """RGB albedo ``[3, M]`` of ``material`` at world points ``[3, M]`` (metres)."""
+def texture_albedo(
+    material: Material, points: np.ndarray, table: np.ndarray, footprint_m: np.ndarray | None = None
+) -> np.ndarray:
+    """RGB albedo ``[3, M]`` of ``material`` at world points ``[3, M]`` (metres).
+
+    ``footprint_m`` (metres per pixel at each point) fades patterns finer than ~2 pixels per
+    cycle to their mean colour: a cheap stand-in for anti-aliasing, so that distant textures
+    read as texture, not as sampling noise.
+    """
     r, s, off = material.rotation.tolist(), points * material.frequency, material.offset.tolist()
     q = np.stack([r[k][0] * s[0] + r[k][1] * s[1] + r[k][2] * s[2] + off[k] for k in range(3)])
     value = TEXTURES[material.kind](q, table)
+    if footprint_m is not None and material.kind != "plain":
+        cycles_per_pixel = footprint_m * material.frequency
+        fade = np.clip(2.0 - 5.0 * cycles_per_pixel, 0.0, 1.0)  # 1 below 0.2, 0 above 0.4
+        value = 0.5 + (value - 0.5) * fade
     a = material.colour_a.astype(points.dtype)[:, None]
     b = material.colour_b.astype(points.dtype)[:, None]
     return a + (b - a) * value
