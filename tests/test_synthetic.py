@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from gp2.data import build_dataset
+from gp2.data.adapters.synthetic import SyntheticDataset
 from gp2.data.synthetic import FAR_M, NEAR_M, render_scene, render_stereo, scene_config
 from gp2.geometry import unproject
 
@@ -220,6 +221,8 @@ def test_written_dataset_round_trips_and_equals_procedural(tmp_path):
     assert not sky["mask"].all()
     with pytest.raises(ValueError, match="size"):
         build_dataset("synthetic", tmp_path, "test", size=(32, 32))
+    manifest_rows = build_dataset("synthetic", tmp_path, "test").rows
+    assert SyntheticDataset.scan(tmp_path, "test") == manifest_rows
 
 
 def test_stereo_source_without_right_views_is_refused(tmp_path):

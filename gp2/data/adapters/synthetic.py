@@ -163,10 +163,30 @@ class SyntheticDataset(DepthDataset):
             if value is None:
                 value = written[key] if written[key] is not None else defaults.get(key)
             self.settings[key] = value
+        self.seed = int(self.settings["seed"])  # the base's seed: UTS/UTSS split and factors
         unknown = [k for k in self.settings["kinds"] if k not in KINDS]
         if unknown or not self.settings["kinds"]:
             raise ValueError(f"kinds must be a non-empty subset of {KINDS}, got {unknown}")
         self.scene_config = scene_config(self.settings["preset"], **(self.settings["scene"] or {}))
+
+    @classmethod
+    def scan(cls, root: Path, split: str) -> list[dict[str, str]]:
+        """Rows of a folder written by make_synthetic.py (if its manifest was lost)."""
+        rows = []
+        for meta_path in sorted(Path(root).glob(f"{split}/intrinsics/{split}_*.json")):
+            sid, meta = meta_path.stem, json.loads(meta_path.read_text())
+            right = Path(root) / split / "right" / f"{sid}.png"
+            rows.append(
+                {
+                    "id": sid, "seed": str(meta["seed"]), "kind": meta["kind"],
+                    "image": f"{split}/image/{sid}.png", "depth": f"{split}/depth/{sid}.pfm",
+                    "intrinsics": f"{split}/intrinsics/{sid}.json",
+                    "normals": f"{split}/normals/{sid}.pfm",
+                    "plane_id": f"{split}/plane_id/{sid}.png",
+                    "right": f"{split}/right/{sid}.png" if right.is_file() else "",
+                }
+            )  # fmt: skip
+        return rows
 
     # --- reading --------------------------------------------------------------------------------
 

@@ -126,7 +126,8 @@ def shadow_visibility(scene: Scene, points, shape_index) -> np.ndarray:
     """1 where the light reaches a surface point ``[3,M]``, 0 where an occluder blocks it."""
     to_light = scene.light_position.astype(points.dtype)[:, None] - points
     dist = np.sqrt(dot(to_light, to_light))
-    visible = np.ones(points.shape[1])
+    towards = to_light / dist
+    visible = np.ones(points.shape[1], points.dtype)
     for j, shape in enumerate(scene.shapes):
         bound = shape.bound()
         if not shape.occluder or bound is None:
@@ -135,10 +136,11 @@ def shadow_visibility(scene: Scene, points, shape_index) -> np.ndarray:
         w = centre - scene.light_position
         w_len = float(np.sqrt(dot(w, w)))
         cos_cone = math.sqrt(max(0.0, 1.0 - (radius / w_len) ** 2)) if w_len > radius else -1.0
-        cos_point = -dot(to_light, w.tolist()) / (dist * w_len)
-        candidates = np.flatnonzero(
-            (cos_point >= cos_cone) & (dist > w_len - radius) & (shape_index != j) & (visible > 0)
-        )
+        # Cheap cone test first (is the point behind the occluder's bounding sphere, seen from
+        # the light?), the rest only on its candidates.
+        candidates = np.flatnonzero(dot(towards, (-w / w_len).tolist()) >= cos_cone)
+        keep = (dist[candidates] > w_len - radius) & (shape_index[candidates] != j)
+        candidates = candidates[keep & (visible[candidates] > 0)]
         if candidates.size:
             t, _ = shape.hit(gather(points, candidates), gather(to_light, candidates))
             visible[candidates[t < 1.0]] = 0.0
