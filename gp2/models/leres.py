@@ -46,6 +46,8 @@ _OFFICIAL_PREFIXES = {
     "depth_model.encoder_modules.encoder.": "backbone.",
     "depth_model.decoder_modules.": "decoder.",
 }
+# In training checkpoints only: the auxiliary disparity branch and loss-module state.
+_TRAINING_ONLY = ("depth_model.auxi_modules.", "losses.")
 
 
 class ResNeXtLayers(nn.Module):
@@ -210,8 +212,10 @@ def convert_official_leres(state: dict[str, Any], model: nn.Module) -> dict[str,
     """gp2 state dict for ``leres_resnext101`` from a released LeReS file (``res101.pth``).
 
     Accepts the whole released dict (its ``depth_model`` entry is used; ``shift_model`` and
-    ``focal_model`` are torchsparse networks with no gp2 counterpart and are skipped) or a bare
-    ``RelDepthModel`` state dict, with or without DDP ``module.`` prefixes. Keys are renamed
+    ``focal_model`` are torchsparse networks with no gp2 counterpart and are skipped), a training
+    checkpoint (``model_state_dict``; the auxiliary branch ``depth_model.auxi_modules.*`` is
+    training-only and skipped) or a bare ``RelDepthModel`` state dict, with or without DDP
+    ``module.`` prefixes. Keys are renamed
     ``depth_model.encoder_modules.encoder.* -> backbone.*`` and
     ``depth_model.decoder_modules.* -> decoder.*``; values are unchanged (the output mapping lives
     in ``raw_to_log_depth``, so the converted model gives the official depth, in log space).
@@ -220,11 +224,14 @@ def convert_official_leres(state: dict[str, Any], model: nn.Module) -> dict[str,
     name = getattr(model, "config", {}).get("name")
     if name != "leres_resnext101":
         raise ValueError(f"LeReS DepthNet weights fit leres_resnext101 only, not {name!r}")
-    if isinstance(state.get("depth_model"), dict):
-        state = state["depth_model"]
+    for wrapper in ("depth_model", "model_state_dict"):
+        if isinstance(state.get(wrapper), dict):
+            state = state[wrapper]
     out, unmapped = {}, []
     for key, value in state.items():
         key = re.sub(r"^(module\.)+", "", key)
+        if key.startswith(_TRAINING_ONLY):
+            continue
         new = _official_to_gp2(key)
         if new is None:
             unmapped.append(key)
