@@ -1,11 +1,14 @@
-"""Convert an official GP² (or, later, LeReS) checkpoint into a gp2 checkpoint.
+"""Convert an official GP² or LeReS checkpoint into a gp2 checkpoint.
 
     python scripts/convert_official.py IN OUT --from gp2 --model lite0_lrn|b5_lrn
+    python scripts/convert_official.py res101.pth OUT --from leres --model leres_resnext101
 
 ``IN`` is the released file as downloaded (e.g. ``lite0_lrn4.pth``, ``b5_lrn4.pth``); ``OUT`` is a
 gp2 checkpoint that ``gp2.models.load_model(OUT)`` opens. The official head predicts
 log-disparity; the converted model predicts log-depth (its head is negated), so both give the
-same depth up to scale.
+same depth up to scale. For LeReS (``res101.pth`` of aim-uofa/AdelaiDepth) only the depth network
+converts (its torchsparse shift/focal models have no gp2 counterpart); the converted model returns
+the log of the official inference depth ``d - min d + 0.01``.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("src", type=Path, help="official checkpoint file")
     parser.add_argument("dst", type=Path, help="gp2 checkpoint to write")
     parser.add_argument("--from", dest="source", required=True, choices=CONVERTERS.names())
-    parser.add_argument("--model", required=True, help="gp2 preset, e.g. lite0_lrn or b5_lrn")
+    parser.add_argument("--model", required=True, help="lite0_lrn, b5_lrn, leres_resnext101")
     args = parser.parse_args(argv)
     path = convert_checkpoint(args.src, args.dst, args.source, args.model)
     print(f"wrote {path} ({args.model}, from the official {args.source} release)")
