@@ -210,6 +210,17 @@ def test_ranking_uses_the_image_edges_when_given():
     assert torch.all(mid_a < 32) and torch.all(mid_b >= 32)
 
 
+def test_sobel_matches_conv2d_sobel():
+    guide = torch.rand(2, 1, 9, 7, generator=torch.Generator().manual_seed(3))
+    kx = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]])
+    kernel = torch.stack((kx, kx.t())).unsqueeze(1)
+    g = torch.nn.functional.conv2d(
+        torch.nn.functional.pad(guide, (1,) * 4, mode="replicate"), kernel
+    )
+    _, angle = losses.leres.sobel_edges(guide)
+    assert torch.allclose(angle, torch.atan2(g[:, 1:], g[:, :1]), atol=1e-5)
+
+
 # --- bad input -----------------------------------------------------------------------------------
 
 

@@ -75,14 +75,17 @@ def msgil_loss(
     return zero_unless(p.enough, multiscale_gradient(residual, p.valid, num_scales, step=2))
 
 
-_SOBEL_X = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]])
-
-
 def sobel_edges(guide: Tensor, threshold: float = 0.1) -> tuple[Tensor, Tensor]:
-    """Edges (magnitude >= ``threshold`` * per-image max) and gradient angle of ``[B,1,H,W]``."""
-    kernel = torch.stack((_SOBEL_X, _SOBEL_X.t())).unsqueeze(1).to(guide)
-    grads = F.conv2d(F.pad(guide, (1, 1, 1, 1), mode="replicate"), kernel)
-    gx, gy = grads[:, :1], grads[:, 1:]
+    """Edges (magnitude >= ``threshold`` * per-image max) and gradient angle of ``[B,1,H,W]``.
+
+    The 3x3 Sobel filters as separable slices (replicate padding): for one-channel maps this
+    is several times faster on CPU than ``conv2d``.
+    """
+    padded = F.pad(guide, (1, 1, 1, 1), mode="replicate")
+    dx = padded[..., 2:] - padded[..., :-2]  # central differences, smoothed 1-2-1 across
+    dy = padded[..., 2:, :] - padded[..., :-2, :]
+    gx = dx[..., :-2, :] + 2.0 * dx[..., 1:-1, :] + dx[..., 2:, :]
+    gy = dy[..., :-2] + 2.0 * dy[..., 1:-1] + dy[..., 2:]
     magnitude = torch.sqrt(gx**2 + gy**2)
     peak = magnitude.flatten(1).amax(dim=1).view(-1, 1, 1, 1)
     return (magnitude >= threshold * peak) & (magnitude > 0), torch.atan2(gy, gx)
