@@ -58,15 +58,13 @@ def masked_std(x: Tensor, mask: Tensor, eps: float = 1e-6) -> Tensor:
 def masked_median(x: Tensor, mask: Tensor) -> Tensor:
     """Lower median of ``x`` over valid pixels per image, ``[B]`` (as ``torch.median``).
 
-    Batched without a Python loop: invalid pixels are pushed to +inf, each row is sorted and
-    the ``(n-1)//2``-th element taken. An image without valid pixels gets 0.
+    Batched without a Python loop: invalid pixels become NaN and ``nanmedian`` (a selection,
+    several times cheaper than a full sort) skips them. An image without valid pixels gets 0.
     """
-    flat = torch.where(mask, x, torch.full((), float("inf"), dtype=x.dtype, device=x.device))
-    flat = flat.flatten(1)
-    count = num_valid(mask)
-    index = ((count - 1).clamp(min=0) // 2).unsqueeze(1)
-    median = torch.sort(flat, dim=1).values.gather(1, index).squeeze(1)
-    return torch.where(count > 0, median, torch.zeros_like(median))
+    nan = torch.full((), float("nan"), dtype=x.dtype, device=x.device)
+    flat = torch.where(mask & ~torch.isnan(x), x, nan).flatten(1)
+    median = torch.nanmedian(flat, dim=1).values
+    return torch.where(num_valid(mask) > 0, median, torch.zeros_like(median))
 
 
 # --- conversions -------------------------------------------------------------------------------
