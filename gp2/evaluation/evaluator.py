@@ -273,29 +273,31 @@ def score_prediction(
     """One CSV row: ``id``, ``num_valid`` and ``<alignment>_<metric>`` for both alignments
     (see :func:`align_prediction` for what ``prediction`` and ``sample`` are)."""
     aligned, depth_gt, valid = align_prediction(prediction, space, sample, protocol)
-    row: dict[str, Any] = {"id": sample["id"], "num_valid": int(num_valid(valid)[0])}
+    values: dict[str, Tensor] = {}
     for alignment, depth_pred in aligned.items():
         for name, value in depth_metrics(depth_pred, depth_gt, valid).items():
-            row[f"{alignment}_{name}"] = float(value[0])
+            values[f"{alignment}_{name}"] = value[0]
         if protocol.points:
-            row.update(_point_row(alignment, depth_pred, depth_gt, valid, sample))
+            values.update(_point_values(alignment, depth_pred, depth_gt, valid, sample))
+    # One device-to-host copy for the whole row (a GPU sync per metric would cost more).
+    stacked = [num_valid(valid)[0], *values.values()]
+    numbers = torch.stack([v.to(torch.float64) for v in stacked]).tolist()
+    row: dict[str, Any] = {"id": sample["id"], "num_valid": int(numbers[0])}
+    row.update(zip(values, numbers[1:]))
     return row
 
 
-def _point_row(alignment, depth_pred, depth_gt, valid, sample) -> dict[str, float]:
+def _point_values(alignment, depth_pred, depth_gt, valid, sample) -> dict[str, Tensor]:
     intrinsics = sample.get("intrinsics")
     if intrinsics is None:
         raise ValueError(
             f"sample {sample['id']}: protocol scores point clouds but the sample has no intrinsics"
         )
     k = intrinsics.to(depth_gt.device, torch.float32)[None]
-    safe_pred = torch.where(valid, depth_pred, 0.0)
-    points_pred, points_gt = (
-        unproject(safe_pred, k),
-        unproject(torch.where(valid, depth_gt, 0.0), k),
-    )
+    points_pred = unproject(torch.where(valid, depth_pred, 0.0), k)
+    points_gt = unproject(torch.where(valid, depth_gt, 0.0), k)
     return {
-        f"{alignment}_{name}": float(METRICS.get(name)(points_pred, points_gt, valid)[0])
+        f"{alignment}_{name}": METRICS.get(name)(points_pred, points_gt, valid)[0]
         for name in POINT_METRICS
     }
 
