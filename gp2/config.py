@@ -46,6 +46,8 @@ class DatasetSpec:
     """Registered dataset adapter name (``gp2.data.dataset_names()``)."""
     split: str = "train"
     """Manifest split."""
+    root: str | None = None
+    """This entry's folder, overriding ``data.roots`` (two folders of one adapter in a mix)."""
     weight: float = 1.0
     """Relative sampling probability within the mixture (> 0, finite)."""
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -296,11 +298,14 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), yaml.safe_load(raw) if raw.strip() else None
 
 
-def resolve_root(cfg: DataConfig, dataset: str) -> str | None:
-    """The folder of ``dataset``: ``data.roots`` first, then ``$GP2_DATA_ROOT/<dataset>``.
-
-    A dataset mapped to null in ``data.roots`` needs no folder (procedural data).
-    """
+def resolve_root(cfg: DataConfig, dataset: str | DatasetSpec) -> str | None:
+    """The folder of ``dataset``: the spec's own ``root``, then ``data.roots``, then
+    ``$GP2_DATA_ROOT/<dataset>``. A dataset mapped to null in ``data.roots`` needs no folder
+    (procedural data)."""
+    if isinstance(dataset, DatasetSpec):
+        if dataset.root is not None:
+            return _existing_root(dataset.name, dataset.root)
+        dataset = dataset.name
     if dataset in cfg.roots:
         root = cfg.roots[dataset]
     elif os.environ.get(DATA_ROOT_ENV):
@@ -311,7 +316,11 @@ def resolve_root(cfg: DataConfig, dataset: str) -> str | None:
             f"(root = ${DATA_ROOT_ENV}/{dataset}), then prepare it with "
             f"`python scripts/make_manifest.py {dataset} --root DIR --split train`"
         )
-    if root is not None and not Path(root).is_dir():
+    return root if root is None else _existing_root(dataset, root)
+
+
+def _existing_root(dataset: str, root: str) -> str:
+    if not Path(root).is_dir():
         raise ConfigError(
             f"dataset {dataset!r}: root {root} does not exist; download and extract it there "
             f"(or set data.roots.{dataset}=DIR), then run "

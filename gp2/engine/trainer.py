@@ -159,7 +159,7 @@ class Trainer:
         datasets = [
             build_dataset(
                 spec.name,
-                resolve_root(data, spec.name),
+                resolve_root(data, spec),
                 spec.split,
                 on_error=data.on_error,
                 **spec.options,
@@ -185,7 +185,7 @@ class Trainer:
 
         sets = {}
         for spec in self.cfg.eval.sets:
-            root = resolve_root(self.cfg.data, spec.name)
+            root = resolve_root(self.cfg.data, spec)
             sets[f"{spec.name}_{spec.split}"] = build_dataset(
                 spec.name, root, spec.split, **spec.options
             )
