@@ -52,6 +52,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--short-side", type=int, default=384, help="network input shorter side")
     parser.add_argument("--save-predictions", type=Path, help="also save DIR/<dataset>/<id>.npy")
     parser.add_argument("--name", default=None, help="row name in table.md (default: the source)")
+    parser.add_argument(
+        "--alignment", choices=("default", "uts", "utss"), default="default",
+        help="alignment of table.md (default: picked by the output space; both are in the JSON)",
+    )  # fmt: skip
     parser.add_argument("--synthetic-num", type=int, default=None, help="synthetic test images")
     parser.add_argument("--synthetic-size", default=None, metavar="HxW", help="e.g. 240x320")
     parser.add_argument("--no-progress", action="store_true")
@@ -139,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         write_json(args.out / "summary.json", results)  # after each dataset: partial progress
         print(f"{name}: {_headline_line(summary)}")
     row_name = args.name or str(args.checkpoint or args.model or args.predictions)
-    table = markdown_table({row_name: results})
+    table = markdown_table({row_name: results}, alignment=args.alignment)
     write_text(args.out / "table.md", table)
     print(table)
     return 0
