@@ -1,0 +1,430 @@
+"""The paper's UTS-ratio ablation, on synthetic scenes with exact geometry (or on NYU raw).
+
+    python scripts/ablation_uts_ratio.py --quick          # < 10 min on a 2-core CPU
+    python scripts/ablation_uts_ratio.py                  # the full run, < 90 min
+    python scripts/ablation_uts_ratio.py --train-dataset nyu_raw --train-root DIR \\
+        --test-dataset nyu --test-root DIR                # the paper's exact setting
+
+For each UTS ratio r it trains (a) GP² on the whole training set with a share r served as UTS and
+the rest as UTSS, (b) UTS-only on that UTS share alone, and once (c) UTSS-only on everything;
+same model, steps and seeds. A domain-shift variant trains GP² with a UTS part of indoor scenes
+only and a UTSS part of indoor and outdoor scenes, against UTS-only on the indoor part. Every
+run is scored on held-out scenes: scale-only delta1.25 error and rel, point-cloud RMSE with the
+true intrinsics after scale alignment, and planarity (relative RMS plane-fit residual of each
+true plane). Writes ``OUT/results.json``, ``OUT/uts_ratio.png`` (the paper's figure layout),
+point-cloud pictures and PLY files, and prints the paper's claims as PASS/FAIL checks. A run
+whose ``result.json`` exists is not retrained; an interrupted one resumes from its last.pt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gp2.config import from_dict, load_config, to_dict
+from gp2.data import build_dataset
+from gp2.engine.trainer import Trainer
+from gp2.evaluation.evaluator import (
+    align_prediction,
+    model_predictor,
+    prepare_sample,
+    score_prediction,
+)
+from gp2.evaluation.metrics import mean_over_images
+from gp2.evaluation.planarity import planarity_error
+from gp2.evaluation.plot import line_plot
+from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
+from gp2.evaluation.protocols import get_protocol
+from gp2.evaluation.report import side_by_side, write_json, write_png
+from gp2.models import load_model
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from make_synthetic import make_synthetic  # noqa: E402
+
+BASE_CONFIG = "ablation_synthetic_uts_ratio"
+# point_rel is left out: with the true intrinsics it equals rel exactly.
+REPORTED = ("delta1_err", "rel", "point_rmse", "planarity", "normal_err_deg")
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """How much to train and test: the knobs that decide whether the run is in the regime."""
+
+    ratios: tuple[float, ...]
+    steps: int
+    num_train: int
+    num_test: int
+    size: tuple[int, int]
+    batch_size: int
+    preset: str
+    domain_shift: bool
+    domain_ratio: float = 0.2
+
+
+FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1500, 1500, 120, (96, 128), 12, "hard", True)
+QUICK = Budget((0.2, 1.0), 500, 600, 60, (64, 96), 12, "hard", False)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One training run: its name, method, UTS ratio, loss and mixture."""
+
+    name: str
+    method: str
+    ratio: float | None
+    loss: str
+    datasets: tuple[dict[str, Any], ...]
+
+
+# --- data ----------------------------------------------------------------------------------
+
+
+def prepare_synthetic(out: Path, budget: Budget) -> dict[str, Path]:
+    """Render the training and test scenes once (kept between invocations)."""
+    h, w = budget.size
+    tag = f"{budget.preset}_{h}x{w}"
+    folders = {
+        "train": (out / f"data_{tag}_n{budget.num_train}", "train", budget.num_train, 0, None),
+        "test_indoor": (out / f"data_{tag}_test_indoor", "test", budget.num_test, 1, ("indoor",)),
+        "test_outdoor": (
+            out / f"data_{tag}_test_outdoor", "test", budget.num_test, 2, ("outdoor",)
+        ),
+    }  # fmt: skip
+    if budget.domain_shift:
+        num_indoor = max(1, round(budget.domain_ratio * budget.num_train))
+        folders["train_indoor"] = (
+            out / f"data_{tag}_indoor_n{num_indoor}", "train", num_indoor, 3, ("indoor",)
+        )  # fmt: skip
+    for folder, split, num, seed, kinds in folders.values():
+        if not (folder / "data_manifests" / "synthetic" / f"{split}.txt").is_file():
+            make_synthetic(
+                folder, num, budget.size, seed=seed, kinds=kinds or ("indoor", "outdoor"),
+                split=split, preset=budget.preset,
+            )  # fmt: skip
+    return {key: value[0] for key, value in folders.items()}
+
+
+def plan_runs(
+    budget: Budget, train: dict[str, Any], indoor: dict[str, Any] | None
+) -> list[RunSpec]:
+    """The runs of the ablation: GP² and UTS-only per ratio, UTSS-only once, domain shift."""
+
+    def mixture(**options) -> tuple[dict[str, Any], ...]:
+        return ({**train, "options": {**train.get("options", {}), **options}},)
+
+    runs = []
+    for r in budget.ratios:
+        runs.append(RunSpec(f"gp2_r{r:g}", "gp2", r, "gp2", mixture(uts_ratio=r, part="all")))
+        runs.append(
+            RunSpec(f"uts_only_r{r:g}", "uts_only", r, "uts_only", mixture(uts_ratio=r, part="uts"))
+        )
+    runs.append(RunSpec("utss_only", "utss_only", None, "utss_only", mixture(supervision="utss")))
+    if indoor is not None:
+        uts_indoor = {**indoor, "options": {**indoor.get("options", {}), "supervision": "uts"}}
+        utss_all = mixture(supervision="utss")[0]
+        r = budget.domain_ratio
+        runs.append(RunSpec("shift_gp2", "gp2", r, "gp2", (uts_indoor, utss_all)))
+        runs.append(RunSpec("shift_uts_only", "uts_only", r, "uts_only", (uts_indoor,)))
+    return runs
+
+
+# --- training and scoring ------------------------------------------------------------------
+
+
+def run_config(spec: RunSpec, out: Path, budget: Budget, model: str, overrides: list[str]):
+    """The validated config of ``spec``: the base config with this run's data, loss and budget."""
+    tree = to_dict(load_config(BASE_CONFIG, overrides))
+    tree["data"]["train"] = [dict(d) for d in spec.datasets]
+    tree["data"]["crop_size"] = list(budget.size)
+    tree["loss"]["name"] = spec.loss
+    tree["model"]["name"] = model
+    tree["train"].update(
+        max_steps=budget.steps, batch_size=budget.batch_size, run_dir=str(out / spec.name)
+    )
+    return from_dict(tree)
+
+
+def evaluate_run(run_dir: Path, test_sets: dict[str, Any], short_side: int) -> dict[str, Any]:
+    """Scale-only metrics, point-cloud errors and planarity of a run's last.pt on each test set
+    and on all of them together (means over images with > 10 valid pixels)."""
+    model = load_model(run_dir / "last.pt").eval()
+    predictor = model_predictor(model, "cpu", short_side)
+    protocol = get_protocol("synthetic")
+    rows_by_set: dict[str, list[dict[str, Any]]] = {}
+    for set_name, dataset in test_sets.items():
+        rows = []
+        for i in range(len(dataset)):
+            sample = prepare_sample(dataset[i], protocol)
+            prediction = predictor([sample])[0]
+            row = score_prediction(prediction, "log_depth", sample, protocol)
+            aligned, _, valid = align_prediction(prediction, "log_depth", sample, protocol)
+            planes = planarity_error(
+                aligned["uts"][0, 0],
+                sample["intrinsics"],
+                sample["plane_id"][0],
+                valid[0, 0],
+                sample.get("normals"),
+            )
+            row.update({f"uts_{key}": value for key, value in planes.items()})
+            rows.append(row)
+        rows_by_set[set_name] = rows
+    rows_by_set["all"] = [row for rows in rows_by_set.values() for row in rows]
+    return {name: summarize_rows(rows) for name, rows in rows_by_set.items()}
+
+
+def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
+    """Mean of each reported scale-only metric over the scored images."""
+    summary = {}
+    for metric in REPORTED:
+        pairs = [(r[f"uts_{metric}"], r["num_valid"]) for r in rows]
+        pairs = [(v, n) for v, n in pairs if v is not None]
+        summary[metric] = mean_over_images([v for v, _ in pairs], [n for _, n in pairs])
+    summary["num_samples"] = len(rows)
+    return summary
+
+
+def train_and_score(spec: RunSpec, cfg, test_sets: dict[str, Any], short_side: int) -> dict:
+    """Train (resuming if interrupted) and score one run; reuses a finished run's result.json."""
+    run_dir = Path(cfg.train.run_dir)
+    result_path = run_dir / "result.json"
+    if result_path.is_file():
+        return json.loads(result_path.read_text())
+    fit = Trainer(cfg).fit()
+    if fit["interrupted"]:
+        raise SystemExit(f"{spec.name} interrupted at step {fit['step']}; re-run to resume")
+    result = {
+        "name": spec.name,
+        "method": spec.method,
+        "ratio": spec.ratio,
+        "steps": fit["step"],
+        "samples_per_s": fit["samples_per_s"],
+        "metrics": evaluate_run(run_dir, test_sets, short_side),
+    }
+    write_json(result_path, result)
+    return result
+
+
+# --- the paper's claims --------------------------------------------------------------------
+
+
+def _delta(results: dict[str, dict], name: str, split: str = "all") -> float:
+    value = results.get(name, {}).get("metrics", {}).get(split, {}).get("delta1_err")
+    return math.nan if value is None else float(value)
+
+
+def claim_checks(results: dict[str, dict], ratios: tuple[float, ...]) -> list[dict[str, Any]]:
+    """The paper's claims as checks (thresholds fixed by the issue, never tuned)."""
+    gp2_20, uts_100 = _delta(results, "gp2_r0.2"), _delta(results, "uts_only_r1")
+    utss = _delta(results, "utss_only")
+    below = [r for r in ratios if r < 1.0]
+    wins = {r: (_delta(results, f"gp2_r{r:g}"), _delta(results, f"uts_only_r{r:g}")) for r in below}
+    checks = [
+        {
+            "claim": "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
+            "passed": gp2_20 <= 1.25 * uts_100,
+            "detail": f"{gp2_20:.4f} vs 1.25 x {uts_100:.4f} = {1.25 * uts_100:.4f}",
+        },
+        {
+            "claim": "UTSS-only has at least 5x the delta1 error of GP² at 20 % UTS",
+            "passed": utss >= 5 * gp2_20,
+            "detail": f"{utss:.4f} vs 5 x {gp2_20:.4f} = {5 * gp2_20:.4f}",
+        },
+        {
+            "claim": "GP² beats UTS-only at every UTS ratio below 1.0",
+            "passed": bool(wins) and all(g < u for g, u in wins.values()),
+            "detail": ", ".join(f"r={r:g}: {g:.4f} vs {u:.4f}" for r, (g, u) in wins.items()),
+        },
+    ]
+    uts_curve = [_delta(results, f"uts_only_r{r:g}") for r in ratios]
+    checks.append(
+        {
+            "claim": "regime: UTS-only improves with more UTS data (first vs last ratio)",
+            "passed": len(uts_curve) > 1 and uts_curve[0] > uts_curve[-1],
+            "detail": " -> ".join(f"{v:.4f}" for v in uts_curve),
+        }
+    )
+    return [c for c in checks if not any(math.isnan(x) for x in _numbers(c))]
+
+
+def _numbers(check: dict[str, Any]) -> list[float]:
+    return [float(x) for x in check["detail"].replace(",", " ").split() if _is_float(x)]
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+# --- outputs -------------------------------------------------------------------------------
+
+
+def write_figure(results: dict[str, dict], ratios: tuple[float, ...], path: Path) -> Path:
+    """delta1 error vs UTS ratio, one line per method, UTSS-only as a dashed reference."""
+    series = {
+        "GP2 (all data)": (ratios, [_delta(results, f"gp2_r{r:g}") for r in ratios]),
+        "UTS-only (UTS part)": (ratios, [_delta(results, f"uts_only_r{r:g}") for r in ratios]),
+    }
+    hlines = {"UTSS-only": _delta(results, "utss_only")} if "utss_only" in results else {}
+    return line_plot(
+        path, series, title="Scale-only delta1.25 error on held-out synthetic scenes",
+        xlabel="share of UTS data (log scale)", ylabel="delta1 err", log_x=True,
+        hlines={k: v for k, v in hlines.items() if math.isfinite(v)},
+    )  # fmt: skip
+
+
+def point_cloud_pictures(
+    out: Path, runs: dict[str, Path], dataset: Any, num: int, short_side: int
+) -> list[Path]:
+    """PLY files and one PNG per scene: ground truth | each run's scale-aligned prediction,
+    all seen from the same virtual camera."""
+    protocol = get_protocol("synthetic")
+    predictors = {
+        name: model_predictor(load_model(d / "last.pt").eval(), "cpu", short_side)
+        for name, d in runs.items()
+    }
+    pictures = []
+    for i in range(min(num, len(dataset))):
+        sample = prepare_sample(dataset[i], protocol)
+        image = sample["image"].permute(1, 2, 0).numpy()
+        k = sample["intrinsics"].numpy()
+        clouds = {"ground truth": depth_to_points(
+            sample["target"][0].numpy(), k, sample["mask"][0].numpy(), image
+        )}  # fmt: skip
+        for name, predictor in predictors.items():
+            aligned, _, valid = align_prediction(
+                predictor([sample])[0], "log_depth", sample, protocol
+            )
+            clouds[name] = depth_to_points(
+                aligned["uts"][0, 0].numpy(), k, valid[0, 0].numpy(), image
+            )
+        centre = np.median(clouds["ground truth"][0], axis=0)
+        extent = float(
+            np.percentile(np.linalg.norm(clouds["ground truth"][0] - centre, axis=1), 95)
+        )
+        panels = []
+        for name, (points, colors) in clouds.items():
+            write_ply(out / f"scene{i}_{name.replace(' ', '_')}.ply", points, colors)
+            view = render_points(points, colors, (240, 320), center=centre, extent=extent)
+            panel = np.ascontiguousarray(view[:, :, ::-1])
+            cv2.putText(panel, name, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+            panels.append(panel)
+        pictures.append(write_png(out / f"scene{i}_pointclouds.png", side_by_side(panels)))
+    return pictures
+
+
+# --- main ----------------------------------------------------------------------------------
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("runs/ablation_uts_ratio"))
+    parser.add_argument("--quick", action="store_true", help="the < 10 min budget")
+    parser.add_argument("--ratios", type=float, nargs="+", help="UTS ratios (default: budget's)")
+    parser.add_argument("--steps", type=int, help="training steps per run")
+    parser.add_argument("--num-train", type=int, help="training scenes")
+    parser.add_argument("--num-test", type=int, help="test scenes per kind (indoor, outdoor)")
+    parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"))
+    parser.add_argument("--batch-size", type=int)
+    parser.add_argument("--preset", help="scene diversity preset (default, hard)")
+    parser.add_argument("--model", default="small_lrn")
+    parser.add_argument("--no-domain-shift", action="store_true")
+    parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
+    parser.add_argument("--train-dataset", default="synthetic")
+    parser.add_argument("--train-root", help="root of --train-dataset (not for synthetic)")
+    parser.add_argument("--test-dataset", help="evaluation dataset (default: synthetic test)")
+    parser.add_argument("--test-root")
+    parser.add_argument("overrides", nargs="*", help="config overrides for every run")
+    return parser.parse_args(argv)
+
+
+def budget_from_args(args: argparse.Namespace) -> Budget:
+    budget = QUICK if args.quick else FULL
+    changes = {
+        "ratios": tuple(args.ratios) if args.ratios else None,
+        "steps": args.steps,
+        "num_train": args.num_train,
+        "num_test": args.num_test,
+        "size": tuple(args.size) if args.size else None,
+        "batch_size": args.batch_size,
+        "preset": args.preset,
+    }
+    budget = dataclasses.replace(budget, **{k: v for k, v in changes.items() if v is not None})
+    if args.no_domain_shift or args.train_dataset != "synthetic":
+        budget = dataclasses.replace(budget, domain_shift=False)
+    return budget
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    budget = budget_from_args(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.train_dataset == "synthetic":
+        folders = prepare_synthetic(args.out, budget)
+        train = {"name": "synthetic", "root": str(folders["train"])}
+        indoor = (
+            {"name": "synthetic", "root": str(folders["train_indoor"])}
+            if budget.domain_shift
+            else None
+        )
+        test_sets = {
+            kind: build_dataset("synthetic", folders[f"test_{kind}"], "test")
+            for kind in ("indoor", "outdoor")
+        }
+    else:
+        train = {"name": args.train_dataset, "root": args.train_root}
+        indoor = None
+        test_sets = {args.test_dataset: build_dataset(args.test_dataset, args.test_root, "test")}
+    runs = plan_runs(budget, train, indoor)
+    results = {}
+    for i, spec in enumerate(runs, start=1):
+        print(f"[{i}/{len(runs)}] {spec.name}", flush=True)
+        cfg = run_config(spec, args.out, budget, args.model, args.overrides)
+        results[spec.name] = train_and_score(spec, cfg, test_sets, min(budget.size))
+    checks = claim_checks(results, budget.ratios)
+    report = {
+        "budget": dataclasses.asdict(budget),
+        "model": args.model,
+        "runs": results,
+        "checks": checks,
+    }
+    write_json(args.out / "results.json", report)
+    write_figure(results, budget.ratios, args.out / "uts_ratio.png")
+    if args.train_dataset == "synthetic" and args.pictures > 0:
+        pick = {"GP2 r=0.2": "gp2_r0.2", "UTSS-only": "utss_only"}
+        chosen = {label: args.out / name for label, name in pick.items() if name in results}
+        point_cloud_pictures(
+            args.out / "pointclouds", chosen, test_sets["indoor"], args.pictures, min(budget.size)
+        )
+    print(format_report(results, checks))
+    return 0
+
+
+def format_report(results: dict[str, dict], checks: list[dict[str, Any]]) -> str:
+    """The results table (all test scenes) and the PASS/FAIL lines."""
+    lines = [f"{'run':<18}" + "".join(f"{m:>12}" for m in REPORTED)]
+    for name, result in results.items():
+        metrics = result["metrics"]["all"]
+        cells = [metrics.get(m) for m in REPORTED]
+        lines.append(
+            f"{name:<18}" + "".join(f"{v:>12.4f}" if v is not None else f"{'-':>12}" for v in cells)
+        )
+    for check in checks:
+        lines.append(
+            f"{'PASS' if check['passed'] else 'FAIL'}: {check['claim']} ({check['detail']})"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

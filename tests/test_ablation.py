@@ -1,0 +1,133 @@
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from gp2.data.synthetic import render_scene
+from gp2.evaluation.planarity import planarity_error, plane_fits
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _load_script():
+    if "ablation_uts_ratio" in sys.modules:
+        return sys.modules["ablation_uts_ratio"]
+    sys.path.insert(0, str(SCRIPTS))
+    spec = importlib.util.spec_from_file_location(
+        "ablation_uts_ratio", SCRIPTS / "ablation_uts_ratio.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["ablation_uts_ratio"] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def _scene():
+    scene = render_scene(3, 64, 96, "indoor")
+    return (
+        torch.from_numpy(np.where(scene["mask"], scene["depth"], 0.0).astype(np.float32)),
+        torch.from_numpy(scene["intrinsics"].astype(np.float32)),
+        torch.from_numpy(scene["plane_id"].astype(np.int64)),
+        torch.from_numpy(scene["mask"]),
+        torch.from_numpy(scene["normals"].transpose(2, 0, 1).copy()),
+    )
+
+
+def test_true_depth_is_planar_with_true_normals_at_any_scale():
+    depth, k, plane_id, valid, normals = _scene()
+    assert len(plane_fits(depth, k, plane_id, valid, normals)) >= 3, "the scene should have planes"
+    for scale in (1.0, 3.7):
+        errors = planarity_error(scale * depth, k, plane_id, valid, normals)
+        assert errors["planarity"] < 1e-4 and errors["normal_err_deg"] < 0.1
+
+
+def test_a_disparity_shift_keeps_planes_planar_but_turns_them():
+    depth, k, plane_id, valid, normals = _scene()
+    disparity = torch.where(valid, 1.0 / depth.clamp(min=1e-6), 0.0)
+    bent = torch.where(valid, 1.0 / (disparity + 0.5 * disparity[valid].median()), 0.0)
+    errors = planarity_error(bent, k, plane_id, valid, normals)
+    assert errors["planarity"] < 1e-4  # projective maps keep planes planes
+    assert errors["normal_err_deg"] > 5.0
+    noisy = depth * (
+        1 + 0.05 * torch.randn(depth.shape, generator=torch.Generator().manual_seed(0))
+    )
+    assert planarity_error(noisy, k, plane_id, valid)["planarity"] > 1e-3
+
+
+def test_plan_runs_covers_every_method_and_the_domain_shift():
+    module = _load_script()
+    budget = module.QUICK
+    runs = module.plan_runs(budget, {"name": "synthetic"}, {"name": "synthetic", "root": "x"})
+    names = [r.name for r in runs]
+    for r in budget.ratios:
+        assert f"gp2_r{r:g}" in names and f"uts_only_r{r:g}" in names
+    assert {"utss_only", "shift_gp2", "shift_uts_only"} <= set(names)
+    uts_only = next(r for r in runs if r.name == f"uts_only_r{budget.ratios[0]:g}")
+    assert uts_only.datasets[0]["options"] == {"uts_ratio": budget.ratios[0], "part": "uts"}
+    assert len(next(r for r in runs if r.name == "shift_gp2").datasets) == 2
+
+
+def test_claim_checks_use_the_issue_thresholds():
+    module = _load_script()
+
+    def result(delta):
+        return {"metrics": {"all": {"delta1_err": delta}}}
+
+    results = {
+        "gp2_r0.2": result(0.10),
+        "uts_only_r0.2": result(0.20),
+        "uts_only_r1": result(0.081),
+        "gp2_r1": result(0.08),
+        "utss_only": result(0.49),
+    }
+    checks = {c["claim"]: c["passed"] for c in module.claim_checks(results, (0.2, 1.0))}
+    assert list(checks.values()) == [True, False, True, True]  # 0.49 < 5 x 0.10 fails
+
+
+def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
+    module = _load_script()
+    out = tmp_path / "ablation"
+    argv = [
+        "--out", str(out), "--ratios", "0.5", "1.0", "--steps", "2", "--num-train", "8",
+        "--num-test", "2", "--size", "64", "64", "--model", "tiny_lrn", "--no-domain-shift",
+        "--pictures", "1", "train.progress=false", "train.batch_size=4",
+    ]  # fmt: skip
+    assert module.main(argv) == 0
+    report = json.loads((out / "results.json").read_text())
+    assert set(report["runs"]) == {
+        "gp2_r0.5",
+        "uts_only_r0.5",
+        "gp2_r1",
+        "uts_only_r1",
+        "utss_only",
+    }
+    for run in report["runs"].values():
+        assert run["steps"] == 2
+        assert math.isfinite(run["metrics"]["all"]["delta1_err"])
+        assert run["metrics"]["indoor"]["num_samples"] == 2
+    figure = cv2.imread(str(out / "uts_ratio.png"))
+    assert figure is not None and figure.shape[0] > 100
+    assert (out / "pointclouds" / "scene0_pointclouds.png").is_file()
+    assert (out / "pointclouds" / "scene0_ground_truth.ply").is_file()
+    # A second invocation reuses every finished run instead of retraining.
+    before = (out / "gp2_r0.5" / "result.json").stat().st_mtime_ns
+    assert module.main(argv) == 0
+    assert (out / "gp2_r0.5" / "result.json").stat().st_mtime_ns == before
+
+
+@pytest.mark.parametrize("log_x", [True, False])
+def test_line_plot_writes_a_png(tmp_path, log_x):
+    from gp2.evaluation.plot import line_plot
+
+    path = line_plot(
+        tmp_path / "p.png", {"a": ([0.1, 1.0], [0.3, 0.1]), "b": ([0.1, 1.0], [None, 0.2])},
+        title="t", xlabel="x", ylabel="y", log_x=log_x, hlines={"ref": 0.25},
+    )  # fmt: skip
+    image = cv2.imread(str(path))
+    assert image is not None and (image < 250).any()
