@@ -18,7 +18,7 @@ from gp2.models.pcm import (
     pcm_loss,
     pcm_training_pair,
     point_cloud,
-    sample_points,
+    sample_pixels,
 )
 
 SMALL = dict(num_points=256, width=8, grid=8)
@@ -53,6 +53,14 @@ def test_point_cloud_known_values():
     assert point_cloud(depth, torch.tensor([2.0]), with_rays=False)[0].shape == (1, 24, 3)
     depth[0, 0, 0, 0] = 0.0
     assert point_cloud(depth, torch.tensor([2.0]), False)[1].sum() == 23
+    # Picking pixels gives the same points as the full cloud at those pixels.
+    index = torch.tensor([[23, 7, 0]])
+    picked, valid = point_cloud(depth, torch.tensor([2.0]), True, index)
+    torch.testing.assert_close(
+        picked, point_cloud(depth, torch.tensor([2.0]), True)[0][:, [23, 7, 0]]
+    )
+    assert valid.tolist() == [[True, True, False]]
+    assert (sample_pixels(valid.expand(1, 3).clone(), 5) != 2).all()
 
 
 def test_fov_focal():
@@ -122,7 +130,7 @@ def test_regressor_is_a_set_function_and_eval_sampling_is_fixed():
 
 def test_empty_cloud_is_a_clear_error():
     with pytest.raises(ValueError, match="no valid point"):
-        sample_points(torch.zeros(1, 10, 3), torch.zeros(1, 10, dtype=torch.bool), 4)
+        sample_pixels(torch.zeros(1, 10, dtype=torch.bool), 4)
 
 
 def test_pcm_fits_known_focal_and_shift():

@@ -76,42 +76,41 @@ def normalize_depth(depth: Tensor, mask: Tensor | None = None) -> Tensor:
     return out
 
 
-def pixel_rays(height: int, width: int, focal_px: Tensor) -> Tensor:
-    """``[B,H,W,2]`` of ``((u - W/2) / f, (v - H/2) / f)`` for each image's focal ``f`` [B]."""
-    v, u = torch.meshgrid(
-        torch.arange(height, dtype=focal_px.dtype, device=focal_px.device),
-        torch.arange(width, dtype=focal_px.dtype, device=focal_px.device),
-        indexing="ij",
-    )
-    uv = torch.stack([u - width / 2.0, v - height / 2.0], dim=-1)
-    return uv[None] / focal_px.view(-1, 1, 1, 1)
+def point_cloud(
+    depth_norm: Tensor, focal_px: Tensor, with_rays: bool, index: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """Points ``[B,N,C]`` (C = 3, or 5 with the ray features) and validity ``[B,N]``.
 
-
-def point_cloud(depth_norm: Tensor, focal_px: Tensor, with_rays: bool) -> tuple[Tensor, Tensor]:
-    """Points ``[B,H*W,C]`` (C = 3, or 5 with the ray features) and validity ``[B,H*W]``."""
+    ``index`` ``[B,N]`` picks pixels (flat ``v * W + u``); default all ``N = H*W`` pixels.
+    """
     height, width = depth_norm.shape[-2:]
-    rays = pixel_rays(height, width, focal_px.to(depth_norm.dtype))
-    z = depth_norm[:, 0, :, :, None]
-    features = [rays * z, z] + ([rays] if with_rays else [])
-    points = torch.cat(features, dim=-1).flatten(1, 2)
-    return points, (depth_norm > 0).flatten(1)
+    z = depth_norm.flatten(1)
+    if index is None:
+        index = torch.arange(height * width, device=z.device).expand(len(z), -1)
+    z = z.gather(1, index)
+    f = focal_px.to(z.dtype).view(-1, 1)
+    u = (index % width).to(z.dtype) - width / 2.0
+    v = torch.div(index, width, rounding_mode="floor").to(z.dtype) - height / 2.0
+    rays = [u / f, v / f]
+    features = [rays[0] * z, rays[1] * z, z] + (rays if with_rays else [])
+    return torch.stack(features, dim=-1), z > 0
 
 
-def sample_points(
-    points: Tensor, valid: Tensor, num_points: int, generator: torch.Generator | None = None
+def sample_pixels(
+    valid: Tensor, num_points: int, generator: torch.Generator | None = None
 ) -> Tensor:
-    """``[B,num_points,C]``: a random subset of each cloud's valid points (with repeats only when
-    a cloud has fewer than ``num_points``)."""
+    """``[B,num_points]`` flat indices of a random subset of each image's valid pixels
+    (``valid`` ``[B,H*W]``), with repeats only when an image has fewer than ``num_points``."""
     picks = []
-    for b in range(points.shape[0]):
+    for b in range(valid.shape[0]):
         index = valid[b].nonzero().squeeze(1)
         if index.numel() == 0:
             raise ValueError(f"cloud {b} has no valid point (all depths <= 0)")
         if index.numel() >= num_points:
-            chosen = torch.randperm(index.numel(), generator=generator, device="cpu")[:num_points]
+            chosen = torch.randperm(index.numel(), generator=generator)[:num_points]
         else:
             chosen = torch.randint(index.numel(), (num_points,), generator=generator)
-        picks.append(points[b, index[chosen.to(index.device)]])
+        picks.append(index[chosen.to(index.device)])
     return torch.stack(picks)
 
 
@@ -199,10 +198,10 @@ class PCM(nn.Module):
         self.focal_model = PointPlaneRegressor(5, width, grid)
 
     def _points(self, depth_norm: Tensor, focal_px: Tensor, with_rays: bool) -> Tensor:
-        points, valid = point_cloud(depth_norm, focal_px, with_rays)
         # Eval: the same subset every call, so inference is deterministic.
         generator = None if self.training else torch.Generator().manual_seed(self.seed)
-        return sample_points(points, valid, self.num_points, generator)
+        index = sample_pixels((depth_norm > 0).flatten(1), self.num_points, generator)
+        return point_cloud(depth_norm, focal_px, with_rays, index)[0]
 
     def focal_scale(self, depth_norm: Tensor, focal_px: Tensor) -> Tensor:
         """``alpha [B] = f_given / f_true``: divide ``focal_px`` by it to correct it."""
