@@ -172,3 +172,20 @@ def test_leres_pcm_preset_contract_and_round_trip(tmp_path):
         torch.testing.assert_close(loaded(image), model(image), rtol=0, atol=0)
     with pytest.raises(ValueError, match="multiple of 32"):
         model(torch.rand(1, 3, 48, 64))
+
+
+def test_training_pair_from_synthetic_scenes_with_known_intrinsics():
+    from gp2.data import build_dataset
+    from gp2.data.transforms import collate
+
+    dataset = build_dataset(
+        "synthetic", root=None, split="train", num=4, size=(32, 48), seed=0, supervision="metric"
+    )
+    batch = collate([dataset[i] for i in range(4)])
+    depth, mask = batch["target"], batch["mask"]
+    pair = pcm_training_pair(depth, batch["intrinsics"][:, 0, 0], mask)
+    for b in range(4):
+        ratio = (pair["depth_norm"][b] - pair["shift"][b])[mask[b]] / depth[b][mask[b]]
+        torch.testing.assert_close(ratio, ratio.mean().expand_as(ratio), rtol=1e-4, atol=0)
+    out = PCM(**SMALL).train()(pair["depth_norm"], pair["focal_px"])
+    assert torch.isfinite(pcm_loss(out, pair)).all()
