@@ -1,4 +1,5 @@
-# The embedded default: GP² on procedural synthetic scenes (no download), sized for a laptop CPU.
+# The embedded default: GP² on procedural synthetic scenes (no download), sized for a laptop CPU
+# (64x64 scenes, small_lrn, 400 steps x 16 per run).
 # Training data: each scene is served as UTS (depth x unknown scale, ~20 %) or UTSS (disparity
 # a/d + b with unknown a, b, ~80 %). After training, a UTSS-only model is trained the same way
 # (only the loss changes) and both are scored scale-only on held-out test scenes: the gap is
@@ -11,13 +12,13 @@ data:
   roots: {synthetic: null}        # rendered procedurally, nothing on disk
   train:
     - name: synthetic
-      options: {num: 4000, size: [128, 128], seed: 0, uts_ratio: 0.2}
-  crop_size: [128, 128]
+      options: {num: 8000, size: [64, 64], seed: 0, uts_ratio: 0.2, geometry: false}
+  crop_size: [64, 64]
   num_workers: 1                  # renders the next batch while the main process trains
   transform: {scale_jitter: [1.0, 1.0]}
 train:
-  max_steps: 300
-  batch_size: 12
+  max_steps: 400                 # x 16 = 6400 scenes; ~6-7 min for both runs on 2 busy cores
+  batch_size: 16
   num_threads: 1                  # one core trains, one renders; oversubscribing 2 cores is slower
   run_dir: runs/demo_synthetic
   log_every: 10
@@ -25,11 +26,11 @@ train:
   save_every: 100
   keep_last: 1
 eval:
-  short_side: 128
+  short_side: 64
   sets:
     - name: synthetic
       split: test
       protocol: synthetic
-      options: {num: 100, size: [128, 128], seed: 0}
+      options: {num: 100, size: [64, 64], seed: 0}
 demo:
   compare: [utss_only]
