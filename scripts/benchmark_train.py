@@ -28,6 +28,7 @@ def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
             f"data.crop_size={size}",
             f"data.train.0.options.size={size}",
             f"data.num_workers={args.workers}",
+            f"train.num_threads={args.threads}",
             f"train.max_steps={args.steps + 1}",
             f"train.run_dir={run_dir}",
             f"train.device={device}",
@@ -42,6 +43,7 @@ def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
         ]
         trainer = Trainer(load_config(args.config, overrides))
         trainer.fit()
+    threads = torch.get_num_threads()
     timed = trainer.timings[1:]
     total_s = sum(step for _, step in timed)
     wait_s = sum(wait for wait, _ in timed)
@@ -51,6 +53,7 @@ def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
         "data_wait_share": wait_s / total_s,
         "compute_samples_per_s": samples / max(total_s - wait_s, 1e-9),
         "step_ms": 1000 * total_s / len(timed),
+        "threads": threads,
     }
 
 
@@ -61,6 +64,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, default=24)
     parser.add_argument("--size", type=int, default=384, help="square crop side, pixels")
     parser.add_argument("--workers", type=int, default=0, help="data loader workers")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     parser.add_argument("--precision", default="bf16", help="autocast on CUDA (CPU: fp32)")
     parser.add_argument("--config", default="demo_synthetic")
     parser.add_argument("--device", choices=["all", "cpu", "cuda"], default="all")
@@ -69,13 +73,16 @@ def main(argv: list[str] | None = None) -> None:
     devices = [d for d in devices if d == "cpu" or torch.cuda.is_available()]
     print(
         f"{args.model}, batch {args.batch_size}, {args.size}x{args.size}, {args.workers} workers, "
-        f"{args.steps} timed steps, torch threads {torch.get_num_threads()}"
+        f"{args.steps} timed steps"
     )
-    print(f"{'device':<8}{'samples/s':>11}{'data wait':>11}{'compute-only/s':>16}{'ms/step':>10}")
+    print(
+        f"{'device':<8}{'threads':>8}{'samples/s':>11}{'data wait':>11}"
+        f"{'compute-only/s':>16}{'ms/step':>10}"
+    )
     for device in devices:
         r = benchmark(device, args)
         print(
-            f"{device:<8}{r['samples_per_s']:>11.2f}{r['data_wait_share']:>10.1%}"
+            f"{device:<8}{r['threads']:>8}{r['samples_per_s']:>11.2f}{r['data_wait_share']:>10.1%}"
             f"{r['compute_samples_per_s']:>16.2f}{r['step_ms']:>10.0f}"
         )
 
