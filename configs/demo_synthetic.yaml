@@ -2,8 +2,9 @@
 # (64x64 scenes, small_lrn, 400 steps x 16 per run).
 # Training data: each scene is served as UTS (depth x unknown scale, ~20 %) or UTSS (disparity
 # a/d + b with unknown a, b, ~80 %). After training, a UTSS-only model is trained the same way
-# (only the loss changes) and both are scored scale-only on held-out test scenes: the gap is
-# the geometry that the 20 % UTS part teaches.
+# (only the loss changes) and both are scored scale-only on held-out test scenes. The paper
+# predicts GP² lower (the 20 % UTS part fixes the disparity shift); at this ~2 x 400-step CPU
+# budget both models are still structure-limited and score alike (README has the figures).
 #   python scripts/train.py --config demo_synthetic
 _base_: [base/default.yaml, base/lrn_recipe.yaml]
 model:
