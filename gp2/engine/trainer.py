@@ -113,6 +113,8 @@ class Trainer:
         from gp2.models import build_model
 
         self.cfg = cfg
+        for spec in cfg.data.train + cfg.eval.sets:  # a missing root fails before any building
+            resolve_root(cfg.data, spec.name)
         self.dist = distributed.setup(cfg.train.device)
         if cfg.train.num_threads > 0:
             torch.set_num_threads(cfg.train.num_threads)
