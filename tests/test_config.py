@@ -174,3 +174,20 @@ def test_paper_recipes():
         "megadepth",
     ]
     assert len(load_config("mix_leres_b5").data.train) == 5
+
+
+@pytest.mark.parametrize("path", ALL_CONFIGS, ids=lambda p: p.stem)
+def test_every_shipped_config_names_registered_pieces(path):
+    import gp2.losses  # noqa: F401  (registers the losses)
+    import gp2.models  # noqa: F401  (registers the models)
+    from gp2.data import dataset_names
+    from gp2.evaluation import PROTOCOLS
+    from gp2.registry import LOSSES, MODELS
+
+    cfg = load_config(path)
+    assert cfg.model.name in MODELS and cfg.loss.name in LOSSES
+    assert all(loss in LOSSES for loss in cfg.demo.compare)
+    for spec in cfg.data.train + cfg.eval.sets:
+        assert spec.name in dataset_names(), spec.name
+    for spec in cfg.eval.sets:
+        assert spec.protocol in PROTOCOLS, spec.protocol
