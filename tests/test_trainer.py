@@ -95,9 +95,9 @@ def test_nonfinite_steps_are_skipped_and_counted(tmp_path):
     trainer.losses = []
     loss_fn, calls = trainer.loss_fn, []
 
-    def sometimes_nan(log_depth, target, mask, is_uts):
+    def sometimes_nan(log_depth, target, mask, is_uts, image=None):
         calls.append(1)
-        per_image, terms = loss_fn(log_depth, target, mask, is_uts)
+        per_image, terms = loss_fn(log_depth, target, mask, is_uts, image=image)
         return (per_image * math.nan if len(calls) in (2, 3) else per_image), terms
 
     trainer.loss_fn = sometimes_nan
@@ -120,7 +120,7 @@ def test_nonfinite_steps_are_skipped_and_counted(tmp_path):
 def test_consecutive_nonfinite_steps_abort(tmp_path):
     trainer = Trainer(from_dict(tiny_tree(tmp_path, 10, train={"max_consecutive_nonfinite": 3})))
     loss_fn = trainer.loss_fn
-    trainer.loss_fn = lambda *args: (loss_fn(*args)[0] * math.inf, {})
+    trainer.loss_fn = lambda *args, **kwargs: (loss_fn(*args, **kwargs)[0] * math.inf, {})
     with pytest.raises(TrainingError, match="3 consecutive steps with a non-finite loss"):
         trainer.fit()
 

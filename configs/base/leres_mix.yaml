@@ -6,3 +6,5 @@ data:
     - {name: diml_outdoor}
     - {name: holopix50k}
     - {name: hrwsi}
+  # Shorter side to 448 before the random crop, so a crop sees most of a 1-4 Mpx photo.
+  transform: {resize_shorter: 448}

@@ -132,7 +132,8 @@ class Trainer:
         if cfg.model.channels_last:
             self.model.to(memory_format=torch.channels_last)
         with _config_key("loss.name"):
-            self.loss_fn = build_loss(cfg.loss.name, **cfg.loss.options)
+            options = {"min_valid": cfg.loss.min_valid, **cfg.loss.options}
+            self.loss_fn = build_loss(cfg.loss.name, **options)
         self.optimizer = build_optimizer(self.model, cfg.optim)
         self.lr_factor = LrFactor(cfg.optim, cfg.train.max_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_factor)
@@ -257,7 +258,8 @@ class Trainer:
         with self.precision.autocast():
             log_depth = self.ddp_model(image)
         # Losses run in fp32: log-depth residuals are small next to the values themselves.
-        per_image, terms = self.loss_fn(log_depth.float(), target, mask, is_uts)
+        # The image guides the edge-aware terms (LeReS ranking); the others ignore it.
+        per_image, terms = self.loss_fn(log_depth.float(), target, mask, is_uts, image=image)
         min_valid = self.cfg.loss.min_valid
         loss = reduce_batch(per_image, mask, min_valid=min_valid)
         if not distributed.all_true(bool(torch.isfinite(loss)), self.device):
