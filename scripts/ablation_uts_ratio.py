@@ -69,8 +69,10 @@ class Budget:
     domain_ratio: float = 0.2
 
 
-FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1500, 1500, 120, (96, 128), 12, "hard", True)
-QUICK = Budget((0.2, 1.0), 500, 600, 60, (64, 96), 12, "hard", False)
+# Sized for the 2-core CPU: FULL ~13 runs x ~3.5 min, QUICK 5 runs x ~1.2 min (docs/results.md
+# says how these were chosen and what regime they reach).
+FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1000, 1000, 60, (64, 96), 12, "default", True)
+QUICK = Budget((0.2, 1.0), 300, 600, 40, (64, 96), 12, "default", False)
 
 
 @dataclasses.dataclass(frozen=True)
