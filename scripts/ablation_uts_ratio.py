@@ -71,8 +71,8 @@ class Budget:
 
 # Sized for the 2-core CPU: FULL ~13 runs x ~3.5 min, QUICK 5 runs x ~1.2 min (docs/results.md
 # says how these were chosen and what regime they reach).
-FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1000, 1000, 60, (64, 96), 12, "default", True)
-QUICK = Budget((0.2, 1.0), 300, 600, 40, (64, 96), 12, "default", False)
+FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1000, 1000, 60, (64, 64), 12, "simple", True)
+QUICK = Budget((0.2, 1.0), 400, 600, 40, (64, 64), 12, "simple", False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,50 +90,55 @@ class RunSpec:
 
 
 def prepare_synthetic(out: Path, budget: Budget) -> dict[str, Path]:
-    """Render the training and test scenes once (kept between invocations)."""
+    """Render the training and test scenes once (kept between invocations).
+
+    The UTS-ratio runs train on indoor scenes; the domain-shift runs add a UTSS set of indoor
+    and outdoor scenes. Test scenes of both kinds score every run.
+    """
     h, w = budget.size
     tag = f"{budget.preset}_{h}x{w}"
+    both = ("indoor", "outdoor")
+    n_train, n_test = budget.num_train, budget.num_test
     folders = {
-        "train": (out / f"data_{tag}_n{budget.num_train}", "train", budget.num_train, 0, None),
-        "test_indoor": (out / f"data_{tag}_test_indoor", "test", budget.num_test, 1, ("indoor",)),
-        "test_outdoor": (
-            out / f"data_{tag}_test_outdoor", "test", budget.num_test, 2, ("outdoor",)
-        ),
-    }  # fmt: skip
+        "train": (out / f"data_{tag}_indoor_n{n_train}", "train", n_train, 0, ("indoor",)),
+        "test_indoor": (out / f"data_{tag}_test_indoor", "test", n_test, 1, ("indoor",)),
+        "test_outdoor": (out / f"data_{tag}_test_outdoor", "test", n_test, 2, ("outdoor",)),
+    }
     if budget.domain_shift:
-        num_indoor = max(1, round(budget.domain_ratio * budget.num_train))
-        folders["train_indoor"] = (
-            out / f"data_{tag}_indoor_n{num_indoor}", "train", num_indoor, 3, ("indoor",)
+        folders["train_mixed"] = (
+            out / f"data_{tag}_mixed_n{budget.num_train}", "train", budget.num_train, 3, both
         )  # fmt: skip
     for folder, split, num, seed, kinds in folders.values():
         if not (folder / "data_manifests" / "synthetic" / f"{split}.txt").is_file():
             make_synthetic(
-                folder, num, budget.size, seed=seed, kinds=kinds or ("indoor", "outdoor"),
-                split=split, preset=budget.preset,
+                folder, num, budget.size, seed=seed, kinds=kinds, split=split,
+                preset=budget.preset,
             )  # fmt: skip
     return {key: value[0] for key, value in folders.items()}
 
 
-def plan_runs(
-    budget: Budget, train: dict[str, Any], indoor: dict[str, Any] | None
-) -> list[RunSpec]:
-    """The runs of the ablation: GP² and UTS-only per ratio, UTSS-only once, domain shift."""
+def plan_runs(budget: Budget, train: dict[str, Any], mixed: dict[str, Any] | None) -> list[RunSpec]:
+    """The runs of the ablation: GP² and UTS-only per ratio, UTSS-only once, and with a
+    ``mixed`` (indoor + outdoor) set the domain shift: GP² on the indoor UTS share plus UTSS
+    ``mixed`` scenes, against UTS-only on that indoor share."""
 
-    def mixture(**options) -> tuple[dict[str, Any], ...]:
-        return ({**train, "options": {**train.get("options", {}), **options}},)
+    def entry(spec: dict[str, Any], **options) -> dict[str, Any]:
+        return {**spec, "options": {**spec.get("options", {}), **options}}
 
     runs = []
     for r in budget.ratios:
-        runs.append(RunSpec(f"gp2_r{r:g}", "gp2", r, "gp2", mixture(uts_ratio=r, part="all")))
-        runs.append(
-            RunSpec(f"uts_only_r{r:g}", "uts_only", r, "uts_only", mixture(uts_ratio=r, part="uts"))
-        )
-    runs.append(RunSpec("utss_only", "utss_only", None, "utss_only", mixture(supervision="utss")))
-    if indoor is not None:
-        uts_indoor = {**indoor, "options": {**indoor.get("options", {}), "supervision": "uts"}}
-        utss_all = mixture(supervision="utss")[0]
+        gp2 = entry(train, uts_ratio=r, part="all")
+        runs.append(RunSpec(f"gp2_r{r:g}", "gp2", r, "gp2", (gp2,)))
+        uts = entry(train, uts_ratio=r, part="uts")
+        runs.append(RunSpec(f"uts_only_r{r:g}", "uts_only", r, "uts_only", (uts,)))
+    runs.append(
+        RunSpec("utss_only", "utss_only", None, "utss_only", (entry(train, supervision="utss"),))
+    )
+    if mixed is not None:
         r = budget.domain_ratio
-        runs.append(RunSpec("shift_gp2", "gp2", r, "gp2", (uts_indoor, utss_all)))
+        uts_indoor = entry(train, uts_ratio=r, part="uts")
+        utss_mixed = entry(mixed, supervision="utss")
+        runs.append(RunSpec("shift_gp2", "gp2", r, "gp2", (uts_indoor, utss_mixed)))
         runs.append(RunSpec("shift_uts_only", "uts_only", r, "uts_only", (uts_indoor,)))
     return runs
 
@@ -222,12 +227,17 @@ def _delta(results: dict[str, dict], name: str, split: str = "all") -> float:
     return math.nan if value is None else float(value)
 
 
-def claim_checks(results: dict[str, dict], ratios: tuple[float, ...]) -> list[dict[str, Any]]:
-    """The paper's claims as checks (thresholds fixed by the issue, never tuned)."""
-    gp2_20, uts_100 = _delta(results, "gp2_r0.2"), _delta(results, "uts_only_r1")
-    utss = _delta(results, "utss_only")
+def claim_checks(
+    results: dict[str, dict], ratios: tuple[float, ...], split: str = "all"
+) -> list[dict[str, Any]]:
+    """The paper's claims as checks on test set ``split`` (thresholds fixed by the issue)."""
+
+    def delta(name: str) -> float:
+        return _delta(results, name, split)
+
+    gp2_20, uts_100, utss = delta("gp2_r0.2"), delta("uts_only_r1"), delta("utss_only")
     below = [r for r in ratios if r < 1.0]
-    wins = {r: (_delta(results, f"gp2_r{r:g}"), _delta(results, f"uts_only_r{r:g}")) for r in below}
+    wins = {r: (delta(f"gp2_r{r:g}"), delta(f"uts_only_r{r:g}")) for r in below}
     checks = [
         {
             "claim": "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
@@ -245,7 +255,7 @@ def claim_checks(results: dict[str, dict], ratios: tuple[float, ...]) -> list[di
             "detail": ", ".join(f"r={r:g}: {g:.4f} vs {u:.4f}" for r, (g, u) in wins.items()),
         },
     ]
-    uts_curve = [_delta(results, f"uts_only_r{r:g}") for r in ratios]
+    uts_curve = [delta(f"uts_only_r{r:g}") for r in ratios]
     checks.append(
         {
             "claim": "regime: UTS-only improves with more UTS data (first vs last ratio)",
@@ -271,15 +281,21 @@ def _is_float(text: str) -> bool:
 # --- outputs -------------------------------------------------------------------------------
 
 
-def write_figure(results: dict[str, dict], ratios: tuple[float, ...], path: Path) -> Path:
+def write_figure(
+    results: dict[str, dict], ratios: tuple[float, ...], path: Path, split: str = "all"
+) -> Path:
     """delta1 error vs UTS ratio, one line per method, UTSS-only as a dashed reference."""
+
+    def curve(method: str) -> list[float]:
+        return [_delta(results, f"{method}_r{r:g}", split) for r in ratios]
+
     series = {
-        "GP2 (all data)": (ratios, [_delta(results, f"gp2_r{r:g}") for r in ratios]),
-        "UTS-only (UTS part)": (ratios, [_delta(results, f"uts_only_r{r:g}") for r in ratios]),
+        "GP2 (all data)": (ratios, curve("gp2")),
+        "UTS-only (UTS part)": (ratios, curve("uts_only")),
     }
-    hlines = {"UTSS-only": _delta(results, "utss_only")} if "utss_only" in results else {}
+    hlines = {"UTSS-only": _delta(results, "utss_only", split)} if "utss_only" in results else {}
     return line_plot(
-        path, series, title="Scale-only delta1.25 error on held-out synthetic scenes",
+        path, series, title=f"Scale-only delta1.25 error, held-out {split} scenes",
         xlabel="share of UTS data (log scale)", ylabel="delta1 err", log_x=True,
         hlines={k: v for k, v in hlines.items() if math.isfinite(v)},
     )  # fmt: skip
@@ -374,53 +390,57 @@ def main(argv: list[str] | None = None) -> int:
     if args.train_dataset == "synthetic":
         folders = prepare_synthetic(args.out, budget)
         train = {"name": "synthetic", "root": str(folders["train"])}
-        indoor = (
-            {"name": "synthetic", "root": str(folders["train_indoor"])}
-            if budget.domain_shift
-            else None
-        )
+        mixed = None
+        if budget.domain_shift:
+            mixed = {"name": "synthetic", "root": str(folders["train_mixed"])}
         test_sets = {
             kind: build_dataset("synthetic", folders[f"test_{kind}"], "test")
             for kind in ("indoor", "outdoor")
         }
     else:
         train = {"name": args.train_dataset, "root": args.train_root}
-        indoor = None
+        mixed = None
         test_sets = {args.test_dataset: build_dataset(args.test_dataset, args.test_root, "test")}
-    runs = plan_runs(budget, train, indoor)
+    runs = plan_runs(budget, train, mixed)
     results = {}
     for i, spec in enumerate(runs, start=1):
         print(f"[{i}/{len(runs)}] {spec.name}", flush=True)
         cfg = run_config(spec, args.out, budget, args.model, args.overrides)
         results[spec.name] = train_and_score(spec, cfg, test_sets, min(budget.size))
-    checks = claim_checks(results, budget.ratios)
+    primary = "indoor" if args.train_dataset == "synthetic" else "all"
+    checks = claim_checks(results, budget.ratios, primary)
     report = {
         "budget": dataclasses.asdict(budget),
         "model": args.model,
+        "primary_test_set": primary,
         "runs": results,
         "checks": checks,
     }
     write_json(args.out / "results.json", report)
-    write_figure(results, budget.ratios, args.out / "uts_ratio.png")
+    write_figure(results, budget.ratios, args.out / "uts_ratio.png", primary)
     if args.train_dataset == "synthetic" and args.pictures > 0:
         pick = {"GP2 r=0.2": "gp2_r0.2", "UTSS-only": "utss_only"}
         chosen = {label: args.out / name for label, name in pick.items() if name in results}
         point_cloud_pictures(
             args.out / "pointclouds", chosen, test_sets["indoor"], args.pictures, min(budget.size)
         )
-    print(format_report(results, checks))
+    print(format_report(results, checks, primary))
     return 0
 
 
-def format_report(results: dict[str, dict], checks: list[dict[str, Any]]) -> str:
-    """The results table (all test scenes) and the PASS/FAIL lines."""
-    lines = [f"{'run':<18}" + "".join(f"{m:>12}" for m in REPORTED)]
+def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:
+    """The results table (every test set) and the PASS/FAIL lines."""
+    lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m:>15}" for m in REPORTED)]
     for name, result in results.items():
-        metrics = result["metrics"]["all"]
-        cells = [metrics.get(m) for m in REPORTED]
-        lines.append(
-            f"{name:<18}" + "".join(f"{v:>12.4f}" if v is not None else f"{'-':>12}" for v in cells)
-        )
+        for set_name, metrics in result["metrics"].items():
+            if set_name == "all" and len(result["metrics"]) > 2:
+                continue
+            cells = "".join(
+                f"{v:>15.4f}" if v is not None else f"{'-':>15}"
+                for v in (metrics.get(m) for m in REPORTED)
+            )
+            lines.append(f"{name:<16}{set_name:<10}{cells}")
+    lines.append(f"claims, on the {split} test scenes:")
     for check in checks:
         lines.append(
             f"{'PASS' if check['passed'] else 'FAIL'}: {check['claim']} ({check['detail']})"

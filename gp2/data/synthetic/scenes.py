@@ -64,6 +64,9 @@ SCENE_PRESETS: dict[str, SceneConfig] = {
     "default": SceneConfig(),
     # Harder scenes for ablations where a small model must not saturate: more clutter, texture
     # edges that do not follow geometry, more frequencies and untextured surfaces.
+    # Sparse rooms and a narrow field of view: structure a small CPU model learns within a few
+    # thousand steps, so the UTS/UTSS comparison is not drowned by structural error.
+    "simple": SceneConfig(num_objects=(0, 2), num_buildings=(2, 5), hfov_deg=(55.0, 70.0)),
     "hard": SceneConfig(
         num_objects=(8, 20),
         num_buildings=(6, 16),
