@@ -33,6 +33,15 @@ class Survey:
     rows: list[dict[str, str]] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
 
+    def add(self, paths: dict[str, Path], root: Path) -> None:
+        """Record one sample: a row of paths relative to ``root`` if every file exists, else
+        the absent files."""
+        absent = [str(p) for p in paths.values() if not p.is_file()]
+        if absent:
+            self.missing += absent
+        else:
+            self.rows.append({k: relative(p, root) for k, p in paths.items()})
+
 
 @dataclass(frozen=True)
 class MissingReport:

@@ -31,7 +31,6 @@ from gp2.data.adapters._evalbase import (
     guarded,
     pinhole,
     read_exact,
-    relative,
 )
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
@@ -132,11 +131,7 @@ class ETH3D(EvalDepthDataset):
                     "cameras": calibration / "cameras.txt",
                     "images": calibration / "images.txt",
                 }
-                absent = [str(p) for p in paths.values() if not p.is_file()]
-                if absent:
-                    survey.missing += absent
-                else:
-                    survey.rows.append({k: relative(p, root) for k, p in paths.items()})
+                survey.add(paths, root)
         return survey
 
     def sample_id(self, row: dict[str, str]) -> str:

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded, relative
+from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded
 from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
 
@@ -73,11 +73,7 @@ class Stanford2D3DS(EvalDepthDataset):
                 stems |= {p.name[: -len(tail)] for p in (area / "data" / domain).glob("*" + tail)}
             for stem in sorted(stems):
                 paths = {column: domain_path(area, stem, column) for column in DOMAINS}
-                absent = [str(p) for p in paths.values() if not p.is_file()]
-                if absent:
-                    survey.missing += absent
-                else:
-                    survey.rows.append({k: relative(p, root) for k, p in paths.items()})
+                survey.add(paths, root)
         return survey
 
     def sample_id(self, row: dict[str, str]) -> str:
