@@ -101,8 +101,14 @@ def prepare_synthetic(out: Path, budget: Budget) -> dict[str, Path]:
     n_train, n_test = budget.num_train, budget.num_test
     folders = {
         "train": (out / f"data_{tag}_indoor_n{n_train}", "train", n_train, 0, ("indoor",)),
-        "test_indoor": (out / f"data_{tag}_test_indoor", "test", n_test, 1, ("indoor",)),
-        "test_outdoor": (out / f"data_{tag}_test_outdoor", "test", n_test, 2, ("outdoor",)),
+        "test_indoor": (out / f"data_{tag}_test_indoor_n{n_test}", "test", n_test, 1, ("indoor",)),
+        "test_outdoor": (
+            out / f"data_{tag}_test_outdoor_n{n_test}",
+            "test",
+            n_test,
+            2,
+            ("outdoor",),
+        ),
     }
     if budget.domain_shift:
         folders["train_mixed"] = (

@@ -561,16 +561,26 @@ def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
     return results
 
 
-def format_results(results: dict[str, dict[str, Any]], metric_keys=("delta1_err", "rel")) -> str:
-    """A small table: one row per run, scale-only (UTS-aligned) metrics of the first eval set."""
-    lines = ["scale-only alignment (geometry preserved up to scale), lower is better:"]
-    header = f"{'run':<14}{'eval set':<18}{'steps':>7}" + "".join(f"{k:>13}" for k in metric_keys)
-    lines.append(header)
+def format_results(
+    results: dict[str, dict[str, Any]], columns=(("uts", "delta1_err"), ("uts", "rel"))
+) -> str:
+    """A small table: one row per run and eval set. Scale-only (UTS) columns measure geometry up
+    to scale; the affine-in-disparity (UTSS) delta1 beside them measures structure alone, so the
+    gap between the two is what the unknown disparity shift costs."""
+    columns = tuple(columns) + (("utss", "delta1_err"),)
+    lines = [
+        "lower is better; uts = scale-only alignment (geometry up to scale), utss = scale and "
+        "shift in disparity (structure only):"
+    ]
+    titles = "".join(f"{alignment + ' ' + metric:>17}" for alignment, metric in columns)
+    lines.append(f"{'run':<14}{'eval set':<18}{'steps':>7}" + titles)
     for label, summary in results.items():
         for set_name, result in summary["metrics"].items():
-            uts = result.get("uts", {})
-            row = f"{label:<14}{set_name:<18}{summary['step']:>7}"
-            lines.append(row + "".join(f"{uts.get(k, float('nan')):>13.4f}" for k in metric_keys))
+            cells = "".join(
+                f"{result.get(alignment, {}).get(metric, float('nan')):>17.4f}"
+                for alignment, metric in columns
+            )
+            lines.append(f"{label:<14}{set_name:<18}{summary['step']:>7}" + cells)
     return "\n".join(lines)
 
 
