@@ -146,6 +146,10 @@ def build_train_loader(
         ),
     }
     if num_workers > 0:
+        # Workers are forked from this process: a fork taken while cv2's thread pool has idle
+        # threads leaves the child's cv2.setNumThreads waiting forever on threads it does not
+        # have. A one-thread pool in the parent has none (the workers do the image work anyway).
+        cv2.setNumThreads(1)
         options.update(
             worker_init_fn=functools.partial(init_worker, seed=seed, rank=rank),
             persistent_workers=persistent_workers,

@@ -138,10 +138,6 @@ class Trainer:
         self.lr_factor = LrFactor(cfg.optim, cfg.train.max_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_factor)
         self.precision = Precision(cfg.train.precision, self.device.type)
-        if cfg.data.num_workers > 0:
-            # Forked loader workers re-set cv2's thread count; if this process's cv2 pool has
-            # idle threads at fork time, that deadlocks the worker. A 1-thread pool has none.
-            cv2.setNumThreads(1)
         self.loader = self._build_loader()
         self.state = TrainState()
         self.checkpoints = CheckpointManager(self.run_dir, cfg.train.keep_last)
