@@ -194,22 +194,32 @@ def evaluate_run(run_dir: Path, test_sets: dict[str, Any], short_side: int) -> d
 
 
 def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
-    """Mean of each reported scale-only metric over the scored images."""
+    """Mean of each reported metric over the scored images: the scale-only ones, and
+    ``structure_delta1_err`` (delta1 after scale and shift in disparity), whose gap to
+    ``delta1_err`` is what the unknown disparity shift costs."""
+    columns = {metric: f"uts_{metric}" for metric in REPORTED}
+    columns["structure_delta1_err"] = "utss_delta1_err"
     summary = {}
-    for metric in REPORTED:
-        pairs = [(r[f"uts_{metric}"], r["num_valid"]) for r in rows]
-        pairs = [(v, n) for v, n in pairs if v is not None]
-        summary[metric] = mean_over_images([v for v, _ in pairs], [n for _, n in pairs])
+    for name, column in columns.items():
+        pairs = [(r[column], r["num_valid"]) for r in rows if r.get(column) is not None]
+        summary[name] = mean_over_images([v for v, _ in pairs], [n for _, n in pairs])
     summary["num_samples"] = len(rows)
     return summary
 
 
-def train_and_score(spec: RunSpec, cfg, test_sets: dict[str, Any], short_side: int) -> dict:
-    """Train (resuming if interrupted) and score one run; reuses a finished run's result.json."""
+def train_and_score(
+    spec: RunSpec, cfg, test_sets: dict[str, Any], short_side: int, rescore: bool = False
+) -> dict:
+    """Train (resuming if interrupted) and score one run. A finished run's result.json is
+    reused; with ``rescore`` its last.pt is scored again (after a change of metrics)."""
     run_dir = Path(cfg.train.run_dir)
     result_path = run_dir / "result.json"
     if result_path.is_file():
-        return json.loads(result_path.read_text())
+        result = json.loads(result_path.read_text())
+        if rescore:
+            result["metrics"] = evaluate_run(run_dir, test_sets, short_side)
+            write_json(result_path, result)
+        return result
     fit = Trainer(cfg).fit()
     if fit["interrupted"]:
         raise SystemExit(f"{spec.name} interrupted at step {fit['step']}; re-run to resume")
@@ -364,6 +374,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--model", default="small_lrn")
     parser.add_argument("--no-domain-shift", action="store_true")
     parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
+    parser.add_argument("--rescore", action="store_true", help="re-score finished runs")
     parser.add_argument("--train-dataset", default="synthetic")
     parser.add_argument("--train-root", help="root of --train-dataset (not for synthetic)")
     parser.add_argument("--test-dataset", help="evaluation dataset (default: synthetic test)")
@@ -412,7 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     for i, spec in enumerate(runs, start=1):
         print(f"[{i}/{len(runs)}] {spec.name}", flush=True)
         cfg = run_config(spec, args.out, budget, args.model, args.overrides)
-        results[spec.name] = train_and_score(spec, cfg, test_sets, min(budget.size))
+        results[spec.name] = train_and_score(
+            spec, cfg, test_sets, min(budget.size), rescore=args.rescore
+        )
     primary = "indoor" if args.train_dataset == "synthetic" else "all"
     checks = claim_checks(results, budget.ratios, primary)
     report = {
@@ -436,14 +449,15 @@ def main(argv: list[str] | None = None) -> int:
 
 def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:
     """The results table (every test set) and the PASS/FAIL lines."""
-    lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m:>15}" for m in REPORTED)]
+    shown = (*REPORTED, "structure_delta1_err")
+    lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:14]:>15}" for m in shown)]
     for name, result in results.items():
         for set_name, metrics in result["metrics"].items():
             if set_name == "all" and len(result["metrics"]) > 2:
                 continue
             cells = "".join(
                 f"{v:>15.4f}" if v is not None else f"{'-':>15}"
-                for v in (metrics.get(m) for m in REPORTED)
+                for v in (metrics.get(m) for m in shown)
             )
             lines.append(f"{name:<16}{set_name:<10}{cells}")
     lines.append(f"claims, on the {split} test scenes:")
