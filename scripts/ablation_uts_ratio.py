@@ -42,7 +42,7 @@ from gp2.evaluation.metrics import mean_over_images
 from gp2.evaluation.planarity import planarity_error
 from gp2.evaluation.plot import line_plot
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
-from gp2.evaluation.protocols import get_protocol
+from gp2.evaluation.protocols import get_protocol, protocol_for
 from gp2.evaluation.report import side_by_side, write_json, write_png
 from gp2.models import load_model
 
@@ -157,6 +157,9 @@ def run_config(spec: RunSpec, out: Path, budget: Budget, model: str, overrides: 
     tree = to_dict(load_config(BASE_CONFIG, overrides))
     tree["data"]["train"] = [dict(d) for d in spec.datasets]
     tree["data"]["crop_size"] = list(budget.size)
+    if any(d["name"] != "synthetic" for d in spec.datasets):
+        # Real photos (NYU raw: 640x480) are brought to the crop's scale before cropping.
+        tree["data"]["transform"]["resize_shorter"] = min(budget.size)
     tree["loss"]["name"] = spec.loss
     tree["model"]["name"] = model
     tree["train"].update(
@@ -167,26 +170,28 @@ def run_config(spec: RunSpec, out: Path, budget: Budget, model: str, overrides: 
 
 def evaluate_run(run_dir: Path, test_sets: dict[str, Any], short_side: int) -> dict[str, Any]:
     """Scale-only metrics, point-cloud errors and planarity of a run's last.pt on each test set
-    and on all of them together (means over images with > 10 valid pixels)."""
+    (under its own protocol) and on all of them together (means over images with > 10 valid
+    pixels). Planarity needs the synthetic ``plane_id``; other datasets score without it."""
     model = load_model(run_dir / "last.pt").eval()
     predictor = model_predictor(model, "cpu", short_side)
-    protocol = get_protocol("synthetic")
     rows_by_set: dict[str, list[dict[str, Any]]] = {}
     for set_name, dataset in test_sets.items():
+        protocol = protocol_for(dataset)
         rows = []
         for i in range(len(dataset)):
             sample = prepare_sample(dataset[i], protocol)
             prediction = predictor([sample])[0]
             row = score_prediction(prediction, "log_depth", sample, protocol)
-            aligned, _, valid = align_prediction(prediction, "log_depth", sample, protocol)
-            planes = planarity_error(
-                aligned["uts"][0, 0],
-                sample["intrinsics"],
-                sample["plane_id"][0],
-                valid[0, 0],
-                sample.get("normals"),
-            )
-            row.update({f"uts_{key}": value for key, value in planes.items()})
+            if "plane_id" in sample:
+                aligned, _, valid = align_prediction(prediction, "log_depth", sample, protocol)
+                planes = planarity_error(
+                    aligned["uts"][0, 0],
+                    sample["intrinsics"],
+                    sample["plane_id"][0],
+                    valid[0, 0],
+                    sample.get("normals"),
+                )
+                row.update({f"uts_{key}": value for key, value in planes.items()})
             rows.append(row)
         rows_by_set[set_name] = rows
     rows_by_set["all"] = [row for rows in rows_by_set.values() for row in rows]

@@ -131,3 +131,25 @@ def test_line_plot_writes_a_png(tmp_path, log_x):
     )  # fmt: skip
     image = cv2.imread(str(path))
     assert image is not None and (image < 250).any()
+
+
+def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
+    from fixtures.eval_datasets import write_fixture
+    from fixtures.train_datasets import write_nyu_raw
+
+    module = _load_script()
+    write_nyu_raw(tmp_path / "nyu_raw", num=4)
+    write_fixture("nyu", tmp_path / "nyu", num=2)
+    out = tmp_path / "ablation"
+    argv = [
+        "--out", str(out), "--ratios", "0.5", "1.0", "--steps", "1", "--size", "64", "96",
+        "--model", "tiny_lrn", "--pictures", "0", "--train-dataset", "nyu_raw",
+        "--train-root", str(tmp_path / "nyu_raw"), "--test-dataset", "nyu",
+        "--test-root", str(tmp_path / "nyu"), "train.progress=false", "train.batch_size=2",
+    ]  # fmt: skip
+    assert module.main(argv) == 0
+    report = json.loads((out / "results.json").read_text())
+    assert report["primary_test_set"] == "all"
+    nyu = report["runs"]["gp2_r0.5"]["metrics"]["nyu"]
+    assert nyu["num_samples"] == 2 and math.isfinite(nyu["delta1_err"])
+    assert nyu["planarity"] is None  # NYU has no plane ids

@@ -114,7 +114,7 @@ class Trainer:
 
         self.cfg = cfg
         for spec in cfg.data.train + cfg.eval.sets:  # a missing root fails before any building
-            resolve_root(cfg.data, spec.name)
+            resolve_root(cfg.data, spec)
         self.dist = distributed.setup(cfg.train.device)
         if cfg.train.num_threads > 0:
             torch.set_num_threads(cfg.train.num_threads)
