@@ -259,44 +259,39 @@ def claim_checks(
     gp2_20, uts_100, utss = delta("gp2_r0.2"), delta("uts_only_r1"), delta("utss_only")
     below = [r for r in ratios if r < 1.0]
     wins = {r: (delta(f"gp2_r{r:g}"), delta(f"uts_only_r{r:g}")) for r in below}
-    checks = [
-        {
-            "claim": "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
-            "passed": gp2_20 <= 1.25 * uts_100,
-            "detail": f"{gp2_20:.4f} vs 1.25 x {uts_100:.4f} = {1.25 * uts_100:.4f}",
-        },
-        {
-            "claim": "UTSS-only has at least 5x the delta1 error of GP² at 20 % UTS",
-            "passed": utss >= 5 * gp2_20,
-            "detail": f"{utss:.4f} vs 5 x {gp2_20:.4f} = {5 * gp2_20:.4f}",
-        },
-        {
-            "claim": "GP² beats UTS-only at every UTS ratio below 1.0",
-            "passed": bool(wins) and all(g < u for g, u in wins.values()),
-            "detail": ", ".join(f"r={r:g}: {g:.4f} vs {u:.4f}" for r, (g, u) in wins.items()),
-        },
-    ]
     uts_curve = [delta(f"uts_only_r{r:g}") for r in ratios]
-    checks.append(
-        {
-            "claim": "regime: UTS-only improves with more UTS data (first vs last ratio)",
-            "passed": len(uts_curve) > 1 and uts_curve[0] > uts_curve[-1],
-            "detail": " -> ".join(f"{v:.4f}" for v in uts_curve),
-        }
-    )
-    return [c for c in checks if not any(math.isnan(x) for x in _numbers(c))]
-
-
-def _numbers(check: dict[str, Any]) -> list[float]:
-    return [float(x) for x in check["detail"].replace(",", " ").split() if _is_float(x)]
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    # (claim, passed, detail, the numbers it rests on): a check missing a run is left out.
+    checks = [
+        (
+            "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
+            gp2_20 <= 1.25 * uts_100,
+            f"{gp2_20:.4f} vs 1.25 x {uts_100:.4f} = {1.25 * uts_100:.4f}",
+            [gp2_20, uts_100],
+        ),
+        (
+            "UTSS-only has at least 5x the delta1 error of GP² at 20 % UTS",
+            utss >= 5 * gp2_20,
+            f"{utss:.4f} vs 5 x {gp2_20:.4f} = {5 * gp2_20:.4f}",
+            [utss, gp2_20],
+        ),
+        (
+            "GP² beats UTS-only at every UTS ratio below 1.0",
+            bool(wins) and all(g < u for g, u in wins.values()),
+            ", ".join(f"r={r:g}: {g:.4f} vs {u:.4f}" for r, (g, u) in wins.items()),
+            [v for pair in wins.values() for v in pair],
+        ),
+        (
+            "regime: UTS-only improves with more UTS data (first vs last ratio)",
+            len(uts_curve) > 1 and uts_curve[0] > uts_curve[-1],
+            " -> ".join(f"{v:.4f}" for v in uts_curve),
+            uts_curve,
+        ),
+    ]
+    return [
+        {"claim": claim, "passed": passed, "detail": detail}
+        for claim, passed, detail, values in checks
+        if not any(math.isnan(v) for v in values)
+    ]
 
 
 # --- outputs -------------------------------------------------------------------------------
@@ -425,12 +420,19 @@ def main(argv: list[str] | None = None) -> int:
         test_sets = {args.test_dataset: build_dataset(args.test_dataset, args.test_root, "test")}
     runs = plan_runs(budget, train, mixed)
     results = {}
+    trained: dict[str, str] = {}  # what a run trains on (loss + mixture) -> the run that did
     for i, spec in enumerate(runs, start=1):
         print(f"[{i}/{len(runs)}] {spec.name}", flush=True)
+        recipe = json.dumps([spec.loss, spec.datasets], sort_keys=True)
+        if recipe in trained:  # e.g. shift_uts_only trains exactly what uts_only_r0.2 does
+            same = results[trained[recipe]]
+            results[spec.name] = {**same, "name": spec.name, "same_as": trained[recipe]}
+            continue
         cfg = run_config(spec, args.out, budget, args.model, args.overrides)
         results[spec.name] = train_and_score(
             spec, cfg, test_sets, min(budget.size), rescore=args.rescore
         )
+        trained[recipe] = spec.name
     primary = "indoor" if args.train_dataset == "synthetic" else "all"
     checks = claim_checks(results, budget.ratios, primary)
     report = {
