@@ -1,0 +1,105 @@
+"""The typed contracts every room of gp2 shares (docs/design.md §2).
+
+A *sample* is what a dataset adapter returns for one image; a *batch* is what the loader's
+``collate`` stacks from samples. Both stay plain dicts at run time (cheap to build, to collate
+and to pickle into loader workers); these ``TypedDict`` classes make their keys, types and shapes
+checkable and greppable. Supervision kinds, alignments and prediction spaces are ``str`` enums:
+they compare equal to the strings that configs, manifests and CSV headers hold, so a YAML value
+or a column name converts with ``Supervision(value)`` and a typo fails there, with the known names.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import TypedDict
+
+from torch import Tensor
+
+
+class _Named(str, Enum):
+    """A ``str`` enum whose miss names the known values (``Supervision("utz")`` says what is)."""
+
+    @classmethod
+    def _missing_(cls, value: object) -> None:
+        known = ", ".join(member.value for member in cls)
+        raise ValueError(f"{value!r} is not a {cls.__name__}; known: {known}")
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class Supervision(_Named):
+    """What a sample's target is known up to (docs/design.md §1)."""
+
+    METRIC = "metric"  # depth in metres
+    UTS = "uts"  # depth up to an unknown scale
+    UTSS = "utss"  # disparity up to an unknown scale and shift
+
+
+class TargetKind(_Named):
+    """What a sample's ``target`` map holds."""
+
+    DEPTH = "depth"
+    DISPARITY = "disparity"
+
+
+class Alignment(_Named):
+    """How an evaluation aligns a prediction to the ground truth before scoring (§6).
+
+    Named by what is fitted, not by the supervision kinds: ``SCALE`` is the median scale in
+    log-depth (geometry up to scale, the official "UTS" metrics), ``SCALE_SHIFT`` the
+    least-squares scale and shift in disparity (structure only, the official "UTSS" metrics).
+    """
+
+    SCALE = "scale"
+    SCALE_SHIFT = "scale_shift"
+
+
+class PredictionSpace(_Named):
+    """The space a prediction map is expressed in; conversions live in ``gp2.geometry``."""
+
+    LOG_DEPTH = "log_depth"
+    DEPTH = "depth"
+    DISPARITY = "disparity"
+    LOG_DISPARITY = "log_disparity"
+
+
+def is_uts(supervision: str) -> bool:
+    """Whether a sample takes the UTS term of the GP² loss: metric depth counts as UTS (§3)."""
+    return Supervision(supervision) in (Supervision.METRIC, Supervision.UTS)
+
+
+class _SampleRequired(TypedDict):
+    image: Tensor  # float32 [3,H,W], RGB in [0,1]
+    target: Tensor  # float32 [1,H,W]: depth for metric/uts samples, disparity for utss ones
+    mask: Tensor  # bool [1,H,W], True = valid; invalid pixels may hold anything
+    target_kind: str  # a TargetKind value
+    supervision: str  # a Supervision value
+    dataset: str
+    id: str  # stable across runs: names per-sample CSV rows and prediction files
+
+
+class Sample(_SampleRequired, total=False):
+    """One image from an adapter; optional keys are present only where the dataset has them."""
+
+    intrinsics: Tensor  # float32 [3,3], pixels of this (augmented) image
+    normals: Tensor  # float32 [3,H,W], camera frame (synthetic scenes)
+    plane_ids: Tensor  # int [1,H,W], -1 = no plane (synthetic scenes)
+    sky: Tensor  # bool [1,H,W]
+
+
+class _BatchRequired(TypedDict):
+    image: Tensor  # float32 [B,3,H,W]
+    target: Tensor  # float32 [B,1,H,W]
+    mask: Tensor  # bool [B,1,H,W]
+    is_uts: Tensor  # bool [B]: which rows take the UTS term (``is_uts`` of each supervision)
+    supervision: list[str]
+    dataset: list[str]
+    id: list[str]
+
+
+class Batch(_BatchRequired, total=False):
+    """Samples stacked by ``gp2.data.loader.collate``; optional keys as in :class:`Sample`."""
+
+    intrinsics: Tensor  # float32 [B,3,3]
+    plane_ids: Tensor  # int [B,1,H,W]
