@@ -1,6 +1,6 @@
 """Depth-space conversions, unprojection and per-image alignment.
 
-Spaces (DESIGN.md §2): the network predicts ``log_depth`` ``l``; ``depth = exp(l)`` and
+Spaces (docs/design.md §2): the network predicts ``log_depth`` ``l``; ``depth = exp(l)`` and
 ``disparity = exp(-l)``. Every function here is batched over ``[B,1,H,W]`` maps with a bool
 ``mask`` of the same shape (True = valid) and works per image over valid pixels only; invalid
 pixels may hold anything (0, inf, NaN) and never influence a result.
@@ -59,12 +59,12 @@ def masked_median(x: Tensor, mask: Tensor) -> Tensor:
     """Lower median of ``x`` over valid pixels per image, ``[B]`` (as ``torch.median``).
 
     Batched without a Python loop: invalid pixels become NaN and ``nanmedian`` (a selection,
-    several times cheaper than a full sort) skips them. An image without valid pixels gets 0.
+    about 4x cheaper than a full sort at 384x384, which matters in a loss evaluated every step)
+    skips them, as it skips NaN values at valid pixels. An image without valid pixels gets 0.
     """
     nan = torch.full((), float("nan"), dtype=x.dtype, device=x.device)
-    flat = torch.where(mask & ~torch.isnan(x), x, nan).flatten(1)
-    median = torch.nanmedian(flat, dim=1).values
-    return torch.where(num_valid(mask) > 0, median, torch.zeros_like(median))
+    median = torch.where(mask, x, nan).flatten(1).nanmedian(dim=1).values
+    return torch.where(num_valid(mask) > 0, median, 0.0)
 
 
 # --- conversions -------------------------------------------------------------------------------
@@ -86,10 +86,16 @@ def depth_to_log_depth(depth: Tensor, mask: Tensor | None = None, eps: float = 1
     return torch.where(valid, torch.log(torch.where(valid, depth, torch.ones_like(depth))), 0.0)
 
 
-def depth_to_disparity(depth: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:
-    """``1 / depth``; invalid pixels (``mask`` False, or depth <= eps) become 0."""
+def depth_to_disparity(
+    depth: Tensor, mask: Tensor | None = None, eps: float = 1e-8, scale: float = 1.0
+) -> Tensor:
+    """``scale / depth``; invalid pixels (``mask`` False, or depth <= eps) become 0.
+
+    ``scale`` is the unknown factor of a disparity (``f * B`` of a stereo rig, or the random
+    ``a`` of a simulated UTSS target); dividing it directly rounds once, unlike ``a * (1/d)``.
+    """
     valid = depth > eps if mask is None else mask & (depth > eps)
-    return torch.where(valid, 1.0 / torch.where(valid, depth, torch.ones_like(depth)), 0.0)
+    return torch.where(valid, scale / torch.where(valid, depth, torch.ones_like(depth)), 0.0)
 
 
 def disparity_to_depth(disparity: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:

@@ -1,7 +1,9 @@
-"""Datasets as distributed, manifests, mixtures and augmentations (DESIGN.md §4)."""
+"""Datasets as distributed, manifests, mixtures and augmentations (docs/design.md §4)."""
 
 from gp2.data import adapters  # noqa: F401  (registers every adapter)
-from gp2.data.base import DepthDataset, build_dataset, dataset_names
+from gp2.data.base import DepthDataset
+from gp2.data.build import build_dataset, dataset_names
 from gp2.data.io import SampleReadError
+from gp2.data.subsets import UtsRatioSplit
 
-__all__ = ["DepthDataset", "SampleReadError", "build_dataset", "dataset_names"]
+__all__ = ["DepthDataset", "SampleReadError", "UtsRatioSplit", "build_dataset", "dataset_names"]

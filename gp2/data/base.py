@@ -3,28 +3,33 @@
 An adapter sets four class attributes (``name``, ``supervision``, ``target_kind``, ``columns``)
 and overrides :meth:`DepthDataset.read` (decode one manifest row into numpy arrays) and
 :meth:`DepthDataset.scan` (list the rows of a dataset as extracted, for make_manifest.py).
-The base turns what ``read`` returns into the sample contract of DESIGN.md §2, masks every
+The base turns what ``read`` returns into the sample contract of docs/design.md §2, masks every
 non-finite or non-positive target, converts supervision when asked, applies the transform and
-handles unreadable files (raise with the path, or skip and count).
+handles unreadable files (raise with the path, or skip and count). Serving a share of the
+samples as UTS and the rest as UTSS (the ablation of §9) is the wrapper
+``gp2.data.subsets.UtsRatioSplit``.
 """
 
 from __future__ import annotations
 
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Protocol
 
 import numpy as np
 import torch
 
 from gp2.data.io import SampleReadError
 from gp2.data.manifest import read_manifest, resolve_manifest
-from gp2.registry import DATASETS
+from gp2.geometry import depth_to_disparity
+from gp2.structures import Sample, Supervision, TargetKind
 
-SUPERVISIONS = ("metric", "uts", "utss")
-TARGET_KINDS = ("depth", "disparity")
-Transform = Callable[[dict[str, Any], np.random.Generator], dict[str, Any]]
+SUPERVISIONS = tuple(kind.value for kind in Supervision)
+TARGET_KINDS = tuple(kind.value for kind in TargetKind)
+Transform = Callable[[Sample, np.random.Generator], Sample]
+# What a dataset's ``read`` returns: numpy arrays (and plain values) before to_sample.
+RawSample = dict[str, Any]
 
 
 def stable_seed(*parts: object) -> int:
@@ -33,7 +38,7 @@ def stable_seed(*parts: object) -> int:
 
 
 class DepthDataset(torch.utils.data.Dataset):
-    """Map-style dataset over a manifest; items are sample dicts (DESIGN.md §2).
+    """Map-style dataset over a manifest; items are samples (docs/design.md §2).
 
     Args:
         root: the dataset folder as extracted.
@@ -44,15 +49,13 @@ class DepthDataset(torch.utils.data.Dataset):
             count the skip in ``sample["num_skipped"]``).
         supervision: serve the samples as ``"uts"`` or ``"utss"`` instead of the native
             supervision (only from depth targets: metric -> uts | utss, uts -> utss).
-        uts_ratio: with ``part``, split the samples per sample into a UTS share (kept as depth)
-            and a UTSS share (converted to disparity ``a/d + b``), as the paper's NYU ablation.
-        part: ``"all"`` | ``"uts"`` | ``"utss"``: which share to keep when ``uts_ratio`` is set.
-        seed: seed of the UTS/UTSS split and of the random conversion factors.
+        seed: seed of the random conversion factors (and of ``UtsRatioSplit``'s split).
+        check_files: check at construction that every file the manifest names exists.
     """
 
     name: ClassVar[str] = ""
-    supervision: ClassVar[str] = "metric"
-    target_kind: ClassVar[str] = "depth"
+    supervision: ClassVar[str] = Supervision.METRIC
+    target_kind: ClassVar[str] = TargetKind.DEPTH
     columns: ClassVar[tuple[str, ...]] = ("image", "depth")
     path_columns: ClassVar[tuple[str, ...] | None] = None  # default: all columns are paths
     expected_counts: ClassVar[dict[str, int]] = {}
@@ -65,8 +68,6 @@ class DepthDataset(torch.utils.data.Dataset):
         transform: Transform | None = None,
         on_error: Literal["raise", "skip"] = "raise",
         supervision: str | None = None,
-        uts_ratio: float | None = None,
-        part: Literal["all", "uts", "utss"] = "all",
         seed: int = 0,
         check_files: bool = True,
     ) -> None:
@@ -78,10 +79,7 @@ class DepthDataset(torch.utils.data.Dataset):
         self.on_error = on_error
         self.seed = seed
         self.rows = self._load_rows(manifest, check_files)
-        self._check_supervision(supervision, uts_ratio, part)
-        self.served_supervision = supervision or self.supervision
-        self.uts_ratio = uts_ratio
-        self.indices, self.uts_flags = self._split_parts(uts_ratio, part)
+        self.served_supervision = self._check_supervision(supervision)
 
     # --- hooks for adapters ----------------------------------------------------------------
 
@@ -90,7 +88,7 @@ class DepthDataset(torch.utils.data.Dataset):
         """Rows (column -> path relative to ``root``) of ``split`` in a dataset as extracted."""
         raise NotImplementedError(f"{cls.__name__} cannot scan a dataset folder")
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         """Decode one row: ``image`` float32 [H,W,3] in [0,1], ``target`` float32 [H,W],
         ``mask`` bool [H,W], optionally ``intrinsics`` float [3,3] in pixels."""
         raise NotImplementedError
@@ -107,41 +105,48 @@ class DepthDataset(torch.utils.data.Dataset):
         return (self.root or Path(".")) / row[column]
 
     def __len__(self) -> int:
-        return len(self.indices)
+        return len(self.rows)
 
-    def __getitem__(self, index: int) -> dict[str, Any]:
-        # IndexError past the end keeps ``for sample in dataset`` finite.
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"{self.name}: index {index} out of range for {len(self)} samples")
-        index %= len(self)
-        return self.get(index, np.random.default_rng(stable_seed(self.name, self.seed, index)))
+    def __getitem__(self, index: int) -> Sample:
+        return item_at(self, index)
 
-    def get(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
-        """Sample ``index`` with the transform's randomness drawn from ``rng``."""
+    def get(
+        self,
+        index: int,
+        rng: np.random.Generator,
+        *,
+        positions: Sequence[int] | None = None,
+        supervisions: Sequence[str] | None = None,
+    ) -> Sample:
+        """Sample ``index`` with the transform's randomness drawn from ``rng``.
+
+        ``positions`` (row positions) and ``supervisions`` (one per position) serve a subset
+        of the rows, each as its own supervision (``UtsRatioSplit``); ``index`` then counts in
+        the subset, and so does skipping an unreadable sample.
+        """
+        positions = range(len(self.rows)) if positions is None else positions
         num_skipped = 0
         while True:
-            position = (index + num_skipped) % len(self.indices)
+            at = (index + num_skipped) % len(positions)
+            wanted = self.served_supervision if supervisions is None else supervisions[at]
             try:
-                sample = self._load(position)
+                sample = self._load(positions[at], wanted)
                 break
             except (SampleReadError, OSError, ValueError, KeyError) as err:
-                if self.on_error == "raise" or num_skipped + 1 >= min(len(self.indices), 64):
-                    raise _with_path(err, self, position) from err
+                if self.on_error == "raise" or num_skipped + 1 >= min(len(positions), 64):
+                    raise _with_path(err, self, positions[at]) from err
                 num_skipped += 1
         if self.transform is not None:
             sample = self.transform(sample, rng)
         sample["num_skipped"] = num_skipped
         return sample
 
-    def _load(self, position: int) -> dict[str, Any]:
-        row = self.rows[self.indices[position]]
+    def _load(self, position: int, supervision: str) -> Sample:
+        row = self.rows[position]
         raw = self.read(row)
         sample = to_sample(raw, self.target_kind, self.supervision, self.name, self.sample_id(row))
         conversion_rng = np.random.default_rng(stable_seed(self.name, self.seed, sample["id"]))
-        wanted = self.served_supervision
-        if self.uts_flags is not None:
-            wanted = "uts" if self.uts_flags[position] else "utss"
-        return convert_supervision(sample, wanted, conversion_rng)
+        return convert_supervision(sample, supervision, conversion_rng)
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -161,45 +166,46 @@ class DepthDataset(torch.utils.data.Dataset):
                         )
         return parsed.rows
 
-    def _check_supervision(self, supervision: str | None, uts_ratio: float | None, part: str):
-        if supervision is not None and supervision not in SUPERVISIONS:
-            raise ValueError(f"supervision must be one of {SUPERVISIONS}, got {supervision!r}")
-        converting = supervision not in (None, self.supervision) or uts_ratio is not None
-        if converting and self.target_kind != "depth":
+    def _check_supervision(self, supervision: str | None) -> str:
+        """The supervision to serve (a ``Supervision`` value); impossible conversions raise."""
+        if supervision is None:
+            return Supervision(self.supervision).value
+        wanted = Supervision(supervision)
+        if wanted != self.supervision and self.target_kind != TargetKind.DEPTH:
             raise ValueError(f"{self.name}: disparity targets cannot be converted to depth")
-        if supervision == "metric" and self.supervision != "metric":
+        if wanted == Supervision.METRIC and self.supervision != Supervision.METRIC:
             raise ValueError(f"{self.name}: {self.supervision} data cannot be served as metric")
-        if uts_ratio is not None and not 0.0 <= uts_ratio <= 1.0:
-            raise ValueError(f"uts_ratio must be in [0, 1], got {uts_ratio}")
-        if part not in ("all", "uts", "utss"):
-            raise ValueError(f"part must be 'all', 'uts' or 'utss', got {part!r}")
-        if part != "all" and uts_ratio is None:
-            raise ValueError("part='uts'/'utss' needs uts_ratio")
+        return wanted.value
 
-    def _split_parts(
-        self, uts_ratio: float | None, part: str
-    ) -> tuple[list[int], list[bool] | None]:
-        num = len(self.rows)
-        if uts_ratio is None:
-            return list(range(num)), None
-        split_rng = np.random.default_rng(stable_seed(self.name, "uts_split", self.seed))
-        order = split_rng.permutation(num)
-        is_uts = np.zeros(num, dtype=bool)
-        is_uts[order[: int(round(uts_ratio * num))]] = True
-        keep = [i for i in range(num) if part == "all" or is_uts[i] == (part == "uts")]
-        return keep, [bool(is_uts[i]) for i in keep]
+
+class _Indexable(Protocol):
+    name: str
+    seed: int
+
+    def __len__(self) -> int: ...
+
+    def get(self, index: int, rng: np.random.Generator) -> Sample: ...
+
+
+def item_at(dataset: _Indexable, index: int) -> Sample:
+    """``dataset[index]``: the sample with the transform seeded by ``(name, seed, index)``."""
+    # IndexError past the end keeps ``for sample in dataset`` finite.
+    if not -len(dataset) <= index < len(dataset):
+        raise IndexError(f"{dataset.name}: index {index} out of range for {len(dataset)} samples")
+    index %= len(dataset)
+    return dataset.get(index, np.random.default_rng(stable_seed(dataset.name, dataset.seed, index)))
 
 
 def _with_path(err: Exception, dataset: DepthDataset, position: int) -> Exception:
     if isinstance(err, SampleReadError):
         return err
-    row = dataset.rows[dataset.indices[position]]
+    row = dataset.rows[position]
     return SampleReadError(dataset.path(row, dataset.columns[0]), f"{type(err).__name__}: {err}")
 
 
 def to_sample(
-    raw: dict[str, Any], target_kind: str, supervision: str, dataset: str, sample_id: str
-) -> dict[str, Any]:
+    raw: RawSample, target_kind: str, supervision: str, dataset: str, sample_id: str
+) -> Sample:
     """Numpy arrays from ``read`` -> the torch sample contract, invalid targets masked."""
     image = np.asarray(raw["image"], dtype=np.float32)
     target = np.asarray(raw["target"], dtype=np.float32)
@@ -207,15 +213,15 @@ def to_sample(
     if image.ndim != 3 or image.shape[2] != 3 or image.shape[:2] != target.shape:
         raise ValueError(f"image {image.shape} and target {target.shape} do not match")
     mask = mask & np.isfinite(target)
-    if target_kind == "depth":
+    if target_kind == TargetKind.DEPTH:
         mask &= target > 0
     target = np.where(mask, target, 0.0).astype(np.float32)
-    sample = {
+    sample: Sample = {
         "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
         "target": torch.from_numpy(target)[None],
         "mask": torch.from_numpy(mask)[None],
-        "target_kind": target_kind,
-        "supervision": supervision,
+        "target_kind": TargetKind(target_kind).value,
+        "supervision": Supervision(supervision).value,
         "dataset": dataset,
         "id": sample_id,
     }
@@ -227,9 +233,7 @@ def to_sample(
     return sample
 
 
-def convert_supervision(
-    sample: dict[str, Any], supervision: str, rng: np.random.Generator
-) -> dict[str, Any]:
+def convert_supervision(sample: Sample, supervision: str, rng: np.random.Generator) -> Sample:
     """Serve a depth sample as ``uts`` (depth x random scale) or ``utss`` (``a/d + b``).
 
     The random factors are what an up-to-scale or an uncalibrated-stereo dataset leaves
@@ -237,30 +241,21 @@ def convert_supervision(
     [0, 1] x the median of ``a/d``.
     """
     native = sample["supervision"]
-    if supervision in (native, "metric"):
+    if supervision in (native, Supervision.METRIC):
         return sample
     target, mask = sample["target"], sample["mask"]
-    if supervision == "uts":
+    if supervision == Supervision.UTS:
         scale = float(np.exp(rng.uniform(np.log(0.1), np.log(10.0))))
         sample["target"] = torch.where(mask, target * scale, torch.zeros_like(target))
-    elif supervision == "utss":
-        if sample["target_kind"] != "depth":
+    elif supervision == Supervision.UTSS:
+        if sample["target_kind"] != TargetKind.DEPTH:
             return sample
         a = float(np.exp(rng.uniform(np.log(0.1), np.log(10.0))))
-        disparity = torch.where(mask, a / torch.where(mask, target, 1.0), 0.0)
+        # eps=0: the mask already holds only depths > 0 (to_sample), none is dropped here.
+        disparity = depth_to_disparity(target, mask, eps=0.0, scale=a)
         median = float(disparity[mask].median()) if bool(mask.any()) else 0.0
         b = float(rng.uniform(0.0, 1.0)) * median
         sample["target"] = torch.where(mask, disparity + b, torch.zeros_like(target))
-        sample["target_kind"] = "disparity"
-    sample["supervision"] = supervision
+        sample["target_kind"] = TargetKind.DISPARITY.value
+    sample["supervision"] = Supervision(supervision).value
     return sample
-
-
-def build_dataset(name: str, root: str | Path | None, split: str, **options: Any) -> DepthDataset:
-    """The registered adapter ``name`` over ``root``/``split`` (see :class:`DepthDataset`)."""
-    return DATASETS.get(name)(root=root, split=split, **options)
-
-
-def dataset_names() -> list[str]:
-    """Names of every registered dataset adapter."""
-    return DATASETS.names()

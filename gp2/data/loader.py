@@ -21,6 +21,7 @@ import torch
 from gp2.data.base import Transform
 from gp2.data.mixture import Draw, MixtureDataset, MixtureSampler
 from gp2.data.transforms import collate
+from gp2.structures import Batch
 
 
 class MixtureBatchSampler:
@@ -76,7 +77,7 @@ class TrainLoader:
             dataset, batch_sampler=self.batch_sampler, collate_fn=collate, **dataloader_options
         )
         self.num_batches = 0  # handed to the consumer since the sampler's origin
-        self._iterator: Iterator[dict[str, Any]] | None = None
+        self._iterator: Iterator[Batch] | None = None
 
     @property
     def batch_size(self) -> int:
@@ -86,7 +87,7 @@ class TrainLoader:
     def __iter__(self) -> TrainLoader:
         return self
 
-    def __next__(self) -> dict[str, Any]:
+    def __next__(self) -> Batch:
         if self._iterator is None:
             self.batch_sampler.start = self.num_batches * self.batch_size
             self._iterator = iter(self.dataloader)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from gp2.data.base import Transform
+from gp2.structures import Sample
 
 BLOCK = 1024  # draws per Philox block
 _MAX_AUG_SEED = 2**63 - 1
@@ -185,7 +186,7 @@ class MixtureDataset(torch.utils.data.Dataset):
         """Number of samples of each child dataset."""
         return [len(d) for d in self.datasets]
 
-    def __getitem__(self, draw: Draw) -> dict[str, Any]:
+    def __getitem__(self, draw: Draw) -> Sample:
         dataset_index, sample_index, aug_seed = draw
         rng = np.random.default_rng(aug_seed)
         sample = self.datasets[dataset_index].get(sample_index, rng)

@@ -4,7 +4,7 @@ Disparity is in pixels of the left view, ``left(u) <-> right(u - disparity)`` (p
 parallel cameras; converged 3D films also give negative values, hence ``min_disparity``). It is
 known only up to scale and shift once the baseline and convergence are unknown, which is what
 UTSS losses assume. The image filter follows the paper: keep a pair when more than 80 % of the
-pixels pass the check and the disparity range exceeds 8 px (DESIGN.md §4).
+pixels pass the check and the disparity range exceeds 8 px (docs/design.md §4).
 """
 
 from __future__ import annotations

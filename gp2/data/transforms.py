@@ -1,6 +1,6 @@
 """Joint, geometry-aware augmentations on the sample contract, and the training collate.
 
-Every transform is ``transform(sample, rng) -> sample`` on a sample of DESIGN.md §2 (torch
+Every transform is ``transform(sample, rng) -> sample`` on a sample of docs/design.md §2 (torch
 ``[C,H,W]`` tensors) and draws all its randomness from ``rng``, so one seed gives one draw.
 Geometric steps move every spatial map (image, target, mask, normals, plane_id and any other
 ``[C,H,W]`` tensor of the image's size) and the intrinsics together. The steps are
@@ -32,13 +32,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
 from gp2.data.base import Transform
+from gp2.structures import Batch, Sample, is_uts
 
 # How each known spatial key is resampled (kind) and what fills padding. Other [C,H,W]
 # tensors are handled by dtype: bool like a mask, integers like labels, floats nearest.
@@ -54,11 +54,11 @@ GREY_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma of RGB
 _FULL_SUPPORT = 1.0 - 1e-4  # interpolated mask at or above this: no invalid pixel took part
 
 
-def _size(sample: dict[str, Any]) -> tuple[int, int]:
+def _size(sample: Sample) -> tuple[int, int]:
     return int(sample["image"].shape[-2]), int(sample["image"].shape[-1])
 
 
-def _spatial_items(sample: dict[str, Any]) -> list[tuple[str, torch.Tensor, str, float]]:
+def _spatial_items(sample: Sample) -> list[tuple[str, torch.Tensor, str, float]]:
     """(key, tensor, kind, fill) for every [C,H,W] map of the sample."""
     height, width = _size(sample)
     items = []
@@ -89,7 +89,7 @@ def _spatial_items(sample: dict[str, Any]) -> list[tuple[str, torch.Tensor, str,
     return items
 
 
-def _update_intrinsics(sample: dict[str, Any], affine: np.ndarray, mirror: bool = False) -> None:
+def _update_intrinsics(sample: Sample, affine: np.ndarray, mirror: bool = False) -> None:
     """``K' = A K`` (``A`` maps old to new pixel coordinates), times ``diag(-1,1,1)`` for a flip."""
     if sample.get("intrinsics") is None:
         return
@@ -164,8 +164,8 @@ def _resize_target_linear(
 
 
 def resize_sample(
-    sample: dict[str, Any], size_hw: tuple[int, int], target_interp: str = "nearest"
-) -> dict[str, Any]:
+    sample: Sample, size_hw: tuple[int, int], target_interp: str = "nearest"
+) -> Sample:
     """Resize every map of ``sample`` to ``size_hw`` (rows, columns) and update the intrinsics."""
     if target_interp not in TARGET_INTERPS:
         raise ValueError(f"target_interp must be one of {TARGET_INTERPS}, got {target_interp!r}")
@@ -191,7 +191,7 @@ def resize_sample(
     return out
 
 
-def crop_sample(sample: dict[str, Any], top: int, left: int, height: int, width: int) -> dict:
+def crop_sample(sample: Sample, top: int, left: int, height: int, width: int) -> Sample:
     """The window ``[top:top+height, left:left+width]`` of every map (views of the input);
     it must lie inside."""
     full_h, full_w = _size(sample)
@@ -207,7 +207,7 @@ def crop_sample(sample: dict[str, Any], top: int, left: int, height: int, width:
     return out
 
 
-def pad_sample(sample: dict[str, Any], top: int, left: int, bottom: int, right: int) -> dict:
+def pad_sample(sample: Sample, top: int, left: int, bottom: int, right: int) -> Sample:
     """Pad every map (image and target 0, mask False, plane ids -1) and shift the intrinsics."""
     if min(top, left, bottom, right) < 0:
         raise ValueError(f"padding must be >= 0, got {(top, left, bottom, right)}")
@@ -224,7 +224,7 @@ def pad_sample(sample: dict[str, Any], top: int, left: int, bottom: int, right: 
     return out
 
 
-def hflip_sample(sample: dict[str, Any]) -> dict[str, Any]:
+def hflip_sample(sample: Sample) -> Sample:
     """Mirror left-right: maps flipped, normals' x negated, ``u0' = (W - 1) - u0``."""
     _, width = _size(sample)
     out = dict(sample)
@@ -269,7 +269,7 @@ class Resize:
         if self.target_interp not in TARGET_INTERPS:
             raise ValueError(f"target_interp must be one of {TARGET_INTERPS}")
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         height, width = _size(sample)
         factor = self.shorter_side / min(height, width) if self.shorter_side else 1.0
         low, high = self.scale
@@ -284,7 +284,7 @@ class Pad:
 
     size: tuple[int, int]
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         height, width = _size(sample)
         extra_h, extra_w = max(0, self.size[0] - height), max(0, self.size[1] - width)
         top, left = extra_h // 2, extra_w // 2
@@ -298,7 +298,7 @@ class Crop:
     size: tuple[int, int]
     center: bool = False
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         height, width = _size(sample)
         crop_h, crop_w = self.size
         if crop_h > height or crop_w > width:
@@ -333,7 +333,7 @@ class RandomScaleCrop:
     def __post_init__(self) -> None:
         Resize(self.shorter_side, self.scale, self.target_interp)  # same validation
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         height, width = _size(sample)
         zoom = self.shorter_side / min(height, width) if self.shorter_side else 1.0
         low, high = self.scale
@@ -350,7 +350,7 @@ class HFlip:
 
     p: float = 0.5
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         return hflip_sample(sample) if rng.random() < self.p else sample
 
 
@@ -367,7 +367,7 @@ class ColorJitter:
         if not 0.0 <= self.strength < 1.0:
             raise ValueError(f"color jitter strength must be in [0, 1), got {self.strength}")
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         s = self.strength
         b, c, sat = (float(f) for f in rng.uniform(1.0 - s, 1.0 + s, size=3))
         image = sample["image"]
@@ -388,7 +388,7 @@ class Compose:
     def __init__(self, transforms: Sequence[Transform]) -> None:
         self.transforms = list(transforms)
 
-    def __call__(self, sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, sample: Sample, rng: np.random.Generator) -> Sample:
         check_sample(sample)
         for transform in self.transforms:
             sample = transform(sample, rng)
@@ -398,8 +398,8 @@ class Compose:
         return f"Compose({self.transforms!r})"
 
 
-def check_sample(sample: dict[str, Any]) -> None:
-    """Raise ``ValueError`` (naming the sample) unless image/target/mask follow DESIGN.md §2."""
+def check_sample(sample: Sample) -> None:
+    """``ValueError`` (naming the sample) unless image/target/mask follow docs/design.md §2."""
     name = sample.get("id", "?")
     image, target, mask = sample.get("image"), sample.get("target"), sample.get("mask")
     if not all(isinstance(x, torch.Tensor) for x in (image, target, mask)):
@@ -465,8 +465,8 @@ _STACKED_IF_ALL = ("intrinsics", "normals", "plane_id")
 _LISTED = ("supervision", "target_kind", "dataset", "id")
 
 
-def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Fixed-size training batch from samples of equal size (DESIGN.md §2).
+def collate(samples: Sequence[Sample]) -> Batch:
+    """Fixed-size training batch from samples of equal size (docs/design.md §2).
 
     Returns ``image [B,3,H,W]``, ``target [B,1,H,W]``, ``mask [B,1,H,W]``, ``is_uts`` bool
     ``[B]`` (supervision metric or uts: the samples that get L_UTS), lists ``supervision``,
@@ -477,7 +477,7 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     if not samples:
         raise ValueError("collate needs at least one sample")
     first = samples[0]
-    batch: dict[str, Any] = {}
+    batch: Batch = {}  # type: ignore[typeddict-item]  (filled key by key below)
     for key in _STACKED + _STACKED_IF_ALL:
         if key in _STACKED_IF_ALL and not all(s.get(key) is not None for s in samples):
             continue
@@ -493,7 +493,7 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         batch[key] = torch.stack(values)
     for key in _LISTED:
         batch[key] = [s.get(key) for s in samples]
-    batch["is_uts"] = torch.tensor([s["supervision"] in ("metric", "uts") for s in samples])
+    batch["is_uts"] = torch.tensor([is_uts(s["supervision"]) for s in samples])
     batch["num_skipped_per_sample"] = [int(s.get("num_skipped", 0)) for s in samples]
     batch["num_skipped"] = sum(batch["num_skipped_per_sample"])
     return batch

@@ -19,10 +19,12 @@ Use the GP² loss in your own model (runs as is)::
     loss = reduce_batch(per_image, mask)               # mean over images with >= 10 valid px
     loss.backward()
 
-By name, with each term for logging (``loss_names()`` lists them)::
+By name, with each term for logging (``loss_names()`` lists them); the built loss owns its
+``min_valid`` and reduces with it::
 
-    loss_fn = build_loss("gp2")
+    loss_fn = build_loss("gp2", min_valid=10)
     per_image, terms = loss_fn(model(image), target, mask, is_uts)  # {"uts": [B], "utss": [B]}
+    loss = loss_fn.reduce(per_image, mask)             # = reduce_batch(per_image, mask, 10)
 """
 
 from __future__ import annotations
@@ -42,7 +44,9 @@ def build_loss(name: str, **kwargs: Any) -> Loss:
     """The registered loss ``name`` built with ``kwargs``; a miss lists the known names.
 
     The result is called as ``loss(log_depth, target, mask, is_uts, image=None)`` and returns
-    ``(per_image_total [B], {term_name: [B]})``.
+    ``(per_image_total [B], {term_name: [B]})``; ``loss.reduce(per_image, mask)`` is the batch
+    mean over images with at least ``loss.min_valid`` valid pixels (every loss takes
+    ``min_valid``, default 10).
     """
     return LOSSES.build(name, **kwargs)
 

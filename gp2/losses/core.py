@@ -1,6 +1,6 @@
 """The GP² losses: L_UTS, L_UTSS, their mixture, and the shared input handling.
 
-Spaces (DESIGN.md §2-§3): ``log_depth`` ``l`` is the network output; ``depth = exp(l)`` and
+Spaces (docs/design.md §2-§3): ``log_depth`` ``l`` is the network output; ``depth = exp(l)`` and
 ``disparity = exp(-l)``. Every loss here is per image over valid pixels and returns ``[B]``;
 :func:`reduce_batch` turns that into the scalar to back-propagate.
 
@@ -26,7 +26,13 @@ from typing import NamedTuple, TypeVar
 import torch
 from torch import Tensor
 
-from gp2.geometry import check_map_and_mask, num_valid
+from gp2.geometry import (
+    check_map_and_mask,
+    depth_to_disparity,
+    log_depth_to_disparity,
+    masked_median,
+    num_valid,
+)
 
 F = TypeVar("F", bound=Callable[..., Tensor])
 
@@ -123,18 +129,6 @@ def mean_valid(x: Tensor, p: Prepared) -> Tensor:
     return (x * p.weight).sum(dim=(1, 2, 3)) / p.count
 
 
-def masked_median(x: Tensor, mask: Tensor) -> Tensor:
-    """Lower median of ``x`` over valid pixels per image ``[B]``; 0 for an image without any.
-
-    The same values as :func:`gp2.geometry.masked_median` (a test checks it), by selection
-    (``nanmedian``) instead of a full sort: about 4x faster at 384x384, which matters in a loss
-    evaluated every step.
-    """
-    nan = torch.full((), float("nan"), dtype=x.dtype, device=x.device)
-    median = torch.where(mask, x, nan).flatten(1).nanmedian(dim=1).values
-    return torch.where(num_valid(mask) > 0, median, 0.0)
-
-
 def zero_unless(enough: Tensor, per_image: Tensor) -> Tensor:
     """``per_image`` where the image has enough valid pixels, exactly 0 elsewhere."""
     return torch.where(enough, per_image, 0.0)
@@ -159,7 +153,7 @@ def uts_term(p: Prepared) -> Tensor:
 
 def utss_term(p: Prepared, disparity: Tensor, eps: float) -> Tensor:
     """L_UTSS on prepared inputs, ``disparity`` the sanitised target in disparity space, ``[B]``."""
-    pred_hat = normalise_mean_std(torch.exp(-p.log_depth), p, eps)
+    pred_hat = normalise_mean_std(log_depth_to_disparity(p.log_depth), p, eps)
     target_hat = normalise_mean_std(disparity, p, eps)
     return zero_unless(p.enough, mean_valid((pred_hat - target_hat).abs(), p))
 
@@ -167,7 +161,8 @@ def utss_term(p: Prepared, disparity: Tensor, eps: float) -> Tensor:
 def disparity_target(p: Prepared, is_uts: Tensor | bool) -> Tensor:
     """The target in disparity space: ``1/depth`` on UTS rows, the target itself elsewhere."""
     rows = torch.as_tensor(is_uts, device=p.target.device).view(-1, 1, 1, 1)
-    return torch.where(rows, 1.0 / p.target, p.target)
+    # eps=0: sanitised depths are > 0 everywhere (1 at invalid pixels), none becomes 0.
+    return torch.where(rows, depth_to_disparity(p.target, eps=0.0), p.target)
 
 
 # --- public losses ------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping
 import torch
 from torch import Tensor
 
+from gp2.geometry import log_depth_to_depth
 from gp2.losses import leres
 from gp2.losses.core import (
     check_inputs,
@@ -23,6 +24,7 @@ from gp2.losses.core import (
     gp2_terms,
     on_rows,
     prepare,
+    reduce_batch,
 )
 from gp2.losses.gradient import megadepth_gradient_loss
 from gp2.losses.midas import midas_terms
@@ -34,12 +36,20 @@ TermsFn = Callable[[Tensor, Tensor, Tensor, Tensor, "Tensor | None"], dict[str, 
 
 
 class Loss:
-    """A named, weighted set of per-image loss terms with the trainer's calling convention."""
+    """A named, weighted set of per-image loss terms with the trainer's calling convention.
 
-    def __init__(self, name: str, terms: TermsFn, weights: Mapping[str, float], **options):
+    The loss owns ``min_valid``: its terms give exactly 0 on images with fewer valid pixels,
+    and :meth:`reduce` averages over the images that have at least that many, so a caller
+    states the threshold once, when building the loss.
+    """
+
+    def __init__(
+        self, name: str, terms: TermsFn, weights: Mapping[str, float], min_valid: int, **options
+    ):
         self.name, self.weights = name, {k: float(w) for k, w in weights.items() if w != 0}
+        self.min_valid = int(min_valid)
         self._terms = terms
-        self.config = {"name": name, **options}
+        self.config = {"name": name, **options, "min_valid": self.min_valid}
 
     def __call__(
         self,
@@ -59,8 +69,13 @@ class Loss:
             total = total + weight * terms[key]
         return total, terms
 
+    def reduce(self, per_image: Tensor, mask: Tensor) -> Tensor:
+        """The batch loss: mean of ``per_image`` (the total or one term) over the images with
+        at least ``min_valid`` valid pixels in ``mask`` (:func:`reduce_batch`)."""
+        return reduce_batch(per_image, mask, self.min_valid)
+
     def __repr__(self) -> str:
-        return f"Loss({self.name!r}, weights={self.weights})"
+        return f"Loss({self.name!r}, weights={self.weights}, min_valid={self.min_valid})"
 
 
 # --- GP² and its two halves ---------------------------------------------------------------------
@@ -73,7 +88,7 @@ def _gp2(name: str, uts_weight: float, utss_weight: float, min_valid: int, eps: 
     def terms(log_depth, target, mask, is_uts, image):
         return gp2_terms(log_depth, target, mask, is_uts, min_valid, eps, active)
 
-    return Loss(name, terms, weights, min_valid=min_valid, eps=eps)
+    return Loss(name, terms, weights, min_valid, eps=eps)
 
 
 @LOSSES.register("gp2")
@@ -110,8 +125,8 @@ def _midas(name: str, ssi_weight: float, alpha: float, trim: float, num_scales: 
         out = midas_terms(p, disparity_target(p, is_uts), trim, scales)
         return {k: v for k, v in out.items() if (alpha if k == "grad" else ssi_weight) != 0}
 
-    options = {"alpha": alpha, "trim": trim, "num_scales": num_scales, "min_valid": min_valid}
-    return Loss(name, terms, {"ssi": ssi_weight, "grad": alpha}, **options)
+    options = {"alpha": alpha, "trim": trim, "num_scales": num_scales}
+    return Loss(name, terms, {"ssi": ssi_weight, "grad": alpha}, min_valid, **options)
 
 
 @LOSSES.register("midas")
@@ -176,7 +191,7 @@ def _raw_prediction(log_depth: Tensor, prediction: str) -> Tensor:
     if prediction == "raw":
         return log_depth.float()
     if prediction == "depth":
-        return torch.exp(log_depth.float())
+        return log_depth_to_depth(log_depth.float())
     raise ValueError(f"prediction must be 'raw' or 'depth', got {prediction!r}")
 
 
@@ -215,7 +230,7 @@ def _leres(
         return out
 
     options = {"prediction": prediction, "sigma": sigma, "num_anchors": num_anchors, "seed": seed}
-    return Loss(name, terms, weights, **options, min_valid=min_valid)
+    return Loss(name, terms, weights, min_valid, **options)
 
 
 @LOSSES.register("leres")

@@ -21,6 +21,7 @@ import numpy as np
 
 from gp2.data.base import DepthDataset
 from gp2.data.io import SampleReadError
+from gp2.structures import Supervision, TargetKind
 
 T = TypeVar("T")
 MAX_LISTED = 20  # missing items spelled out in a report's message
@@ -85,8 +86,8 @@ class EvalDepthDataset(DepthDataset):
     ``read(row)`` and ``survey(root, split)``.
     """
 
-    supervision: ClassVar[str] = "metric"
-    target_kind: ClassVar[str] = "depth"
+    supervision: ClassVar[str] = Supervision.METRIC
+    target_kind: ClassVar[str] = TargetKind.DEPTH
     protocol: ClassVar[str] = ""
     splits: ClassVar[tuple[str, ...]] = ("test",)
 

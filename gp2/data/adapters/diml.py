@@ -1,6 +1,6 @@
 """DIML/CVL RGB-D (training): indoor (Kinect v2, served as UTS) and outdoor (ZED stereo, metric).
 
-The "sample" release as extracted (reference/dataset_formats.md §2; the full 2M-frame release
+The "sample" release as extracted (docs/design.md §10; the full 2M-frame release
 has an unverified layout and is not supported)::
 
     indoor:  <root>/{train,test}/{HR,LR}/<NN. Scene>/color/in_<k>_<yymmdd>_<hhmmss>_c.png
@@ -23,9 +23,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 from gp2.data.adapters.redweb import read_gray_map
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 MM_PER_M = 1000.0
 
@@ -53,7 +54,7 @@ class DIML(DepthDataset):
         super().__init__(*args, **kwargs)
         self.min_confidence = min_confidence
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         depth_m = read_png_uint16(depth_path).astype(np.float32) / MM_PER_M
         image = read_image_rgb(self.path(row, "image"))
@@ -97,8 +98,8 @@ class DIMLIndoor(DIML):
     """DIML indoor, hole-filled Kinect v2 depth; served as UTS (as the paper's MiDaS mix)."""
 
     name = "diml_indoor"
-    supervision = "uts"
-    target_kind = "depth"
+    supervision = Supervision.UTS
+    target_kind = TargetKind.DEPTH
     color_dir, depth_dir = "color", "depth_filled"
     color_suffix, depth_suffix = "_c.png", "_depth_filled.png"
     max_depth_m = 10.0
@@ -110,8 +111,8 @@ class DIMLOutdoor(DIML):
     """DIML outdoor, left ZED view with stereo depth in metres and its confidence map."""
 
     name = "diml_outdoor"
-    supervision = "metric"
-    target_kind = "depth"
+    supervision = Supervision.METRIC
+    target_kind = TargetKind.DEPTH
     columns = ("image", "depth", "confidence")
     color_dir, depth_dir, confidence_dir = "outleft", "depthmap", "confidencemap"
     max_depth_m = 80.0

@@ -1,6 +1,6 @@
 """ETH3D high-res multi-view, training scenes (evaluation): 454 DSLR images with dense GT depth.
 
-As distributed (dataset_formats.md §12), per scene under ROOT::
+As distributed (docs/design.md §10), per scene under ROOT::
 
     <scene>/images/dslr_images/DSC_XXXX.JPG               the (distorted) DSLR images
     <scene>/ground_truth_depth/dslr_images/DSC_XXXX.JPG   NOT a JPEG: raw little-endian float32,
@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import ClassVar, TypeVar
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from gp2.data.adapters._evalbase import (
     pinhole,
     read_exact,
 )
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
 
@@ -139,7 +140,7 @@ class ETH3D(EvalDepthDataset):
         scene = Path(row["images"]).parts[0]
         return f"{scene}__{Path(row['depth']).stem}"
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         scene = Path(row["images"]).parts[0]
         name = Path(row["depth"]).relative_to(Path(scene) / DEPTH_DIR).as_posix()

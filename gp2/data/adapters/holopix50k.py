@@ -1,6 +1,6 @@
 """Holopix50k (training, UTSS): phone stereo pairs, disparity computed once and cached.
 
-Layout (reference/dataset_formats.md §5)::
+Layout (docs/design.md §10)::
 
     <root>/Holopix50k/{train,val,test}/left/<id>_left.jpg    (or <root>/{train,...}/...)
     <root>/Holopix50k/{train,val,test}/right/<id>_right.jpg
@@ -30,10 +30,11 @@ from tqdm import tqdm
 
 from gp2.data.adapters.megadepth import reading
 from gp2.data.adapters.redweb import find_subdir
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.data.stereo import disparity_from_stereo, keep_image
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 SPLITS = ("train", "val", "test")
 
@@ -87,8 +88,8 @@ class Holopix50k(DepthDataset):
     """
 
     name = "holopix50k"
-    supervision = "utss"
-    target_kind = "disparity"
+    supervision = Supervision.UTSS
+    target_kind = TargetKind.DISPARITY
     columns = ("left", "right")
     expected_counts = {"train": 41954, "val": 4943, "test": 2471}
     stereo_params: ClassVar[dict[str, Any]] = {}  # disparity_from_stereo's defaults
@@ -108,7 +109,7 @@ class Holopix50k(DepthDataset):
         """Where the disparity of ``row`` is (or will be) cached."""
         return cache_path(self.cache_dir, self.split, row["left"], self.params)
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         left, right = self.path(row, "left"), self.path(row, "right")
         disparity, valid = cached_disparity(left, right, self.cache_file(row), self.params)
         image = read_image_rgb(left)

@@ -1,6 +1,6 @@
 """HR-WSI (training, UTSS): web stereo disparity with per-image valid masks.
 
-Layout (reference/dataset_formats.md §4)::
+Layout (docs/design.md §10)::
 
     <root>/HRWSI/{train,val}/imgs/<id>.jpg        (or <root>/{train,val}/... when root is HRWSI)
     <root>/HRWSI/{train,val}/gts/<id>.png          disparity (larger = nearer), unknown scale/shift
@@ -14,14 +14,14 @@ once the shift is unknown. Counts: train 20,378, val 400.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from gp2.data.adapters.redweb import find_subdir, read_gray_map
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 
 @DATASETS.register("hrwsi")
@@ -29,12 +29,12 @@ class HRWSI(DepthDataset):
     """HR-WSI image + disparity + mask triples; target = disparity up to scale and shift."""
 
     name = "hrwsi"
-    supervision = "utss"
-    target_kind = "disparity"
+    supervision = Supervision.UTSS
+    target_kind = TargetKind.DISPARITY
     columns = ("image", "disparity", "valid_mask")
     expected_counts = {"train": 20378, "val": 400}
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         gt_path, mask_path = self.path(row, "disparity"), self.path(row, "valid_mask")
         gt = read_gray_map(gt_path)
         valid = read_gray_map(mask_path) != 0

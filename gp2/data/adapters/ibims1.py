@@ -1,6 +1,6 @@
 """iBims-1 core (evaluation): 100 indoor images, metric depth with the dataset's validity masks.
 
-Either release, as distributed (dataset_formats.md §13), under ROOT (or ROOT/<release folder>)::
+Either release, as distributed (docs/design.md §10), under ROOT (or ROOT/<release folder>)::
 
     ibims1_core_mat/imagelist.txt, <name>.mat   MATLAB v5; struct ``data`` with rgb (HxWx3 uint8),
                                                 depth (m, 0 = missing), calib (3x3 K),
@@ -16,7 +16,7 @@ release is used when both are present. The 10 m cap is the protocol table's.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -30,6 +30,7 @@ from gp2.data.adapters._evalbase import (
     relative,
     uint8_rgb,
 )
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
 
@@ -97,7 +98,7 @@ class IBims1(EvalDepthDataset):
         """The image name of ``imagelist.txt``, e.g. ``corridor_01``."""
         return Path(row["mat"] or row["depth"]).stem
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         if row["mat"]:
             image, depth, usable, intrinsics = _read_mat(self.path(row, "mat"))
         else:

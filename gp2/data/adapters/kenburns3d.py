@@ -1,7 +1,7 @@
 """3D Ken Burns (training, metric): rendered views with EXR depth and a per-sample FoV.
 
 Layout as extracted from ``<scene>-<mode>.zip`` and ``<scene>-<mode>-depth.zip``
-(reference/dataset_formats.md §7)::
+(docs/design.md §10)::
 
     <root>/<scene>-<mode>/<%05d>-<view>-image.png          view in tl, tr, bl, br
     <root>/<scene>-<mode>/<%05d>-meta.json                  {"fltFov": degrees, ...}
@@ -29,9 +29,10 @@ from typing import Any
 import numpy as np
 
 from gp2.data.adapters.megadepth import reading
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 EXR_MAGIC = 20000630
 EXR_LINES_PER_CHUNK = {0: 1, 2: 1, 3: 16}  # compression id -> scanlines per chunk
@@ -159,15 +160,15 @@ class KenBurns3D(DepthDataset):
     """3D Ken Burns views; target = z-depth in metres (nominal), with FoV intrinsics."""
 
     name = "kenburns3d"
-    supervision = "metric"
-    target_kind = "depth"
+    supervision = Supervision.METRIC
+    target_kind = TargetKind.DEPTH
     columns = ("image", "depth", "meta")
 
     def __init__(self, *args: Any, sky_depth_mm: float = 20000.0, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.sky_depth_mm = sky_depth_mm
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         depth_mm = read_exr_depth(depth_path)
         image = read_image_rgb(self.path(row, "image"))

@@ -1,6 +1,6 @@
 """MegaDepth v1 (training, UTS): COLMAP MVS depth in per-reconstruction SfM units.
 
-Layout as extracted from ``MegaDepth_v1.tar.gz`` (reference/dataset_formats.md §1)::
+Layout as extracted from ``MegaDepth_v1.tar.gz`` (docs/design.md §10)::
 
     <root>/<scene>/dense<k>/imgs/<name>.jpg
     <root>/<scene>/dense<k>/depths/<name>.h5      dataset "depth", float, same H x W, 0 = none
@@ -25,9 +25,10 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 IMAGE_SUFFIXES = (".jpg", ".JPG", ".jpeg", ".png")
 
@@ -85,11 +86,11 @@ class MegaDepth(DepthDataset):
     """MegaDepth v1 image + h5 depth pairs; target = depth up to a per-scene scale."""
 
     name = "megadepth"
-    supervision = "uts"
-    target_kind = "depth"
+    supervision = Supervision.UTS
+    target_kind = TargetKind.DEPTH
     columns = ("image", "depth")
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         depth = read_megadepth_depth(depth_path)
         if np.nanmin(depth) < 0:

@@ -1,6 +1,6 @@
 """NYU Depth v2 labelled set (evaluation): the official 654 test images with ``rawDepths``.
 
-As distributed (dataset_formats.md §9)::
+As distributed (docs/design.md §10)::
 
     ROOT/nyu_depth_v2_labeled.mat   MATLAB v7.3 = HDF5; h5py shows every array with its axes
                                     reversed: images (N, 3, 640, 480) uint8, rawDepths
@@ -16,13 +16,14 @@ crop and 10 m cap come from the evaluator's protocol table. Intrinsics: the Kine
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import h5py
 import numpy as np
 import scipy.io
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded, pinhole
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError
 from gp2.registry import DATASETS
 
@@ -103,7 +104,7 @@ class NYUv2(EvalDepthDataset):
         """The 1-based MATLAB index of the image in the labelled set, e.g. ``"0001"``."""
         return f"{int(row['index']) + 1:04d}"
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         path = self.path(row, "mat")
         index = int(row["index"])
         image, raw_depth = guarded(path, f"image {index}", lambda: _read_labeled(path, index))

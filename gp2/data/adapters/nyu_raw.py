@@ -1,6 +1,6 @@
 """NYU Depth v2 raw dump (training, metric): Kinect frames registered to RGB as the toolbox does.
 
-Layout of the per-scene raw zips as extracted (reference/dataset_formats.md §9)::
+Layout of the per-scene raw zips as extracted (docs/design.md §10)::
 
     <root>/<scene>_<NNNN>[a-z]/d-<timestamp>-<k>.pgm    11-bit Kinect disparity, 16-bit PGM
     <root>/<scene>_<NNNN>[a-z]/r-<timestamp>-<k>.ppm    RGB 640 x 480
@@ -32,14 +32,14 @@ from __future__ import annotations
 import functools
 import re
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 # camera_params.m of the NYU Depth v2 toolbox.
 K_RGB = np.array(
@@ -202,11 +202,11 @@ class NYURaw(DepthDataset):
     """NYUv2 raw Kinect frames registered to RGB; target = metric depth (metres)."""
 
     name = "nyu_raw"
-    supervision = "metric"
-    target_kind = "depth"
+    supervision = Supervision.METRIC
+    target_kind = TargetKind.DEPTH
     columns = ("image", "depth")
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path, image_path = self.path(row, "depth"), self.path(row, "image")
         raw = read_netpbm(depth_path, little_endian_16bit=True)
         rgb = read_netpbm(image_path)

@@ -1,6 +1,6 @@
 """ReDWeb V1 (training, UTSS): 8-bit relative-depth maps, 255 = sky / invalid.
 
-Layout (reference/dataset_formats.md §3)::
+Layout (docs/design.md §10)::
 
     <root>/ReDWeb_V1/Imgs/<name>.jpg        (or <root>/Imgs/ when root is ReDWeb_V1 itself)
     <root>/ReDWeb_V1/RDs/<name>.png         8-bit grey, same stem
@@ -14,14 +14,14 @@ every pair belongs to ``train``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 INVALID_VALUE = 255
 MAP_DTYPES = (np.uint8, np.uint16)
@@ -61,11 +61,11 @@ class ReDWeb(DepthDataset):
     """ReDWeb V1 image + relative-depth pairs; target = disparity up to scale and shift."""
 
     name = "redweb"
-    supervision = "utss"
-    target_kind = "disparity"
+    supervision = Supervision.UTSS
+    target_kind = TargetKind.DISPARITY
     columns = ("image", "rd")
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         rd = read_gray_map(self.path(row, "rd"), (np.uint8,))
         image = read_image_rgb(self.path(row, "image"))
         if image.shape[:2] != rd.shape:

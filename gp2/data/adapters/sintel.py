@@ -1,6 +1,6 @@
 """MPI Sintel, training set, final pass (evaluation): 1,064 frames with .dpt depth.
 
-As distributed (dataset_formats.md §11), both zips extracted into ROOT::
+As distributed (docs/design.md §10), both zips extracted into ROOT::
 
     ROOT/training/final/<seq>/frame_%04d.png          1024x436 RGB (MPI-Sintel-training_images)
     ROOT/training/depth/<seq>/frame_%04d.dpt          (MPI-Sintel-depth-training-20150305)
@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import struct
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, read_exact, relative
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.registry import DATASETS
 
@@ -115,7 +116,7 @@ class SintelFinal(EvalDepthDataset):
         path = Path(row["depth"])
         return f"{path.parent.name}__{path.stem}"
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         depth = read_dpt(depth_path)
         image = read_image_rgb(self.path(row, "image"))

@@ -1,6 +1,6 @@
 """Stanford 2D-3D-Semantics, perspective images (evaluation of point clouds, Table 2).
 
-As distributed (dataset_formats.md §14), per area (``area_1`` ... ``area_5a``, ``area_5b``, ...)::
+As distributed (docs/design.md §10), per area (``area_1`` ... ``area_5a``, ``area_5b``, ...)::
 
     area_X/data/rgb/camera_<uuid>_<room>_<i>_frame_<j>_domain_rgb.png      1080x1080 RGB
     area_X/data/depth/camera_<...>_domain_depth.png     uint16, 1/512 m (z-depth), 65535 = missing
@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
 
@@ -81,7 +82,7 @@ class Stanford2D3DS(EvalDepthDataset):
         path = Path(row["image"])
         return f"{path.parts[0]}__{path.name[: -len('_domain_rgb.png')]}"
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         raw = read_png_uint16(depth_path)
         depth = raw.astype(np.float32) * np.float32(DEPTH_M_PER_UNIT)

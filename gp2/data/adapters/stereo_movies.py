@@ -1,6 +1,6 @@
 """``stereo_movies`` (training, UTSS): frames of 3D films with disparity from stereo matching.
 
-Nobody distributes this set (reference/dataset_formats.md §8); ``scripts/prepare_stereo_movies.py``
+Nobody distributes this set (docs/design.md §10); ``scripts/prepare_stereo_movies.py``
 builds it from side-by-side or top-bottom 3D video in this layout::
 
     <root>/<split>/<video>/image/<frame:06d>.png      left view, RGB 8 bit
@@ -17,13 +17,13 @@ builds it from side-by-side or top-bottom 3D video in this layout::
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import read_image_rgb, read_pfm, read_png_uint8
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 
 @DATASETS.register("stereo_movies")
@@ -31,8 +31,8 @@ class StereoMovies(DepthDataset):
     """Left views of 3D-film frames with their matched disparity (see the module docstring)."""
 
     name = "stereo_movies"
-    supervision = "utss"
-    target_kind = "disparity"
+    supervision = Supervision.UTSS
+    target_kind = TargetKind.DISPARITY
     columns = ("image", "disparity", "mask")
 
     @classmethod
@@ -54,7 +54,7 @@ class StereoMovies(DepthDataset):
         split, video, _, name = Path(row["image"]).parts[-4:]
         return f"{split}__{video}__{Path(name).stem}"
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         image = read_image_rgb(self.path(row, "image"))
         disparity = read_pfm(self.path(row, "disparity"))
         mask = read_png_uint8(self.path(row, "mask")) > 0

@@ -21,11 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from gp2.data.base import DepthDataset, to_sample
+from gp2.data.base import DepthDataset, RawSample, to_sample
 from gp2.data.io import read_image_rgb, read_pfm, read_png_uint16
 from gp2.data.manifest import read_manifest, resolve_manifest
 from gp2.data.synthetic import FAR_M, KINDS, NEAR_M, render_scene, render_stereo, scene_config
 from gp2.registry import DATASETS
+from gp2.structures import Sample, Supervision, TargetKind
 
 COLUMNS = ("id", "seed", "kind", "image", "depth", "intrinsics", "normals", "plane_id", "right")
 PATH_COLUMNS = ("image", "depth", "intrinsics", "normals", "plane_id", "right")
@@ -83,8 +84,8 @@ class SyntheticDataset(DepthDataset):
     """
 
     name = "synthetic"
-    supervision = "metric"
-    target_kind = "depth"
+    supervision = Supervision.METRIC
+    target_kind = TargetKind.DEPTH
     columns = COLUMNS
     path_columns = PATH_COLUMNS
 
@@ -193,7 +194,7 @@ class SyntheticDataset(DepthDataset):
     def sample_id(self, row: dict[str, str]) -> str:
         return row["id"]
 
-    def render(self, row: dict[str, str], need_right: bool) -> dict[str, Any]:
+    def render(self, row: dict[str, str], need_right: bool) -> RawSample:
         """The scene of ``row`` rendered (a stereo pair when ``need_right``), images quantised
         to 8 bits as on disk."""
         height, width = self.settings["size"]
@@ -206,7 +207,7 @@ class SyntheticDataset(DepthDataset):
         out["image"] = quantise_rgb(out["image"])
         return out
 
-    def read_views(self, row: dict[str, str], need_right: bool) -> dict[str, Any]:
+    def read_views(self, row: dict[str, str], need_right: bool) -> RawSample:
         """Numpy views of one sample: image, depth, mask, intrinsics, normals [H,W,3], plane_id,
         and ``right`` when ``need_right``."""
         if self.root is None:
@@ -228,13 +229,13 @@ class SyntheticDataset(DepthDataset):
             raise ValueError(f"{self.path(row, 'image')}: size {out['image'].shape[:2]} != {size}")
         return out
 
-    def _geometry(self, views: dict[str, Any]) -> dict[str, Any]:
+    def _geometry(self, views: RawSample) -> RawSample:
         if not self.geometry:
             return {}
         normals = np.ascontiguousarray(views["normals"].transpose(2, 0, 1), dtype=np.float32)
         return {"normals": normals, "plane_id": views["plane_id"].astype(np.int64)[None]}
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         views = self.read_views(row, need_right=False)
         return {
             "image": views["image"],
@@ -244,7 +245,7 @@ class SyntheticDataset(DepthDataset):
             **self._geometry(views),
         }
 
-    def read_stereo(self, row: dict[str, str]) -> dict[str, Any]:
+    def read_stereo(self, row: dict[str, str]) -> RawSample:
         """A UTSS sample: disparity (pixels) matched from the pair, valid where the LR check
         holds."""
         from gp2.data.stereo import disparity_from_stereo
@@ -261,15 +262,10 @@ class SyntheticDataset(DepthDataset):
             **self._geometry(views),
         }
 
-    def _wants_stereo(self, position: int) -> bool:
-        if self.utss_source != "stereo":
-            return False
-        if self.uts_flags is not None:
-            return not self.uts_flags[position]
-        return self.served_supervision == "utss"
-
-    def _load(self, position: int) -> dict[str, Any]:
-        if not self._wants_stereo(position):
-            return super()._load(position)
-        row = self.rows[self.indices[position]]
-        return to_sample(self.read_stereo(row), "disparity", "utss", self.name, row["id"])
+    def _load(self, position: int, supervision: str) -> Sample:
+        if self.utss_source != "stereo" or supervision != Supervision.UTSS:
+            return super()._load(position, supervision)
+        row = self.rows[position]
+        return to_sample(
+            self.read_stereo(row), TargetKind.DISPARITY, Supervision.UTSS, self.name, row["id"]
+        )

@@ -1,6 +1,6 @@
 """Taskonomy (training, metric): rendered z-buffer depth in 1/512 m with per-view intrinsics.
 
-Both distributed layouts are read (reference/dataset_formats.md §6)::
+Both distributed layouts are read (docs/design.md §10)::
 
     original: <root>/<building>/<domain>/point_<P>_view_<V>_domain_<domain>.<ext>
     omnidata: <root>/<domain>/taskonomy/<building>/point_<P>_view_<V>_domain_<domain>.<ext>
@@ -29,9 +29,10 @@ from typing import Any
 import numpy as np
 
 from gp2.data.adapters.megadepth import reading
-from gp2.data.base import DepthDataset
+from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
+from gp2.structures import Supervision, TargetKind
 
 UNITS_PER_M = 512.0
 INVALID_VALUE = 65535
@@ -64,8 +65,8 @@ class Taskonomy(DepthDataset):
     """Taskonomy rgb + depth_zbuffer (+ point_info intrinsics); target = metric z-depth."""
 
     name = "taskonomy"
-    supervision = "metric"
-    target_kind = "depth"
+    supervision = Supervision.METRIC
+    target_kind = TargetKind.DEPTH
     columns = ("image", "depth", "point_info")
     path_columns = ("image", "depth", "point_info")  # an empty point_info = no intrinsics
 
@@ -73,7 +74,7 @@ class Taskonomy(DepthDataset):
         super().__init__(*args, **kwargs)
         self.max_depth_m = max_depth_m
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         depth_path = self.path(row, "depth")
         raw = read_png_uint16(depth_path)
         image = read_image_rgb(self.path(row, "image"))

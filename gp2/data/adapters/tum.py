@@ -1,6 +1,6 @@
 """TUM RGB-D, the Li et al. 2019 (Mannequin Challenge) split as distributed (evaluation).
 
-As distributed (dataset_formats.md §10): ``tum_hdf5.tgz`` extracts to ``tum_hdf5/`` with 1,815
+As distributed (docs/design.md §10): ``tum_hdf5.tgz`` extracts to ``tum_hdf5/`` with 1,815
 files ``<seqid>_<frame>.jpg.h5``; the list ``test_data/test_tum_hdf5_list.txt`` (lines
 ``test_data/tum_hdf5/<file>``) ships with google/mannequinchallenge. ROOT may be the folder
 holding ``tum_hdf5/`` (their ``test_data/``), its parent, or ``tum_hdf5/`` itself. Keys used:
@@ -11,7 +11,7 @@ holding ``tum_hdf5/`` (their ``test_data/``), its parent, or ``tum_hdf5/`` itsel
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import h5py
 import numpy as np
@@ -24,6 +24,7 @@ from gp2.data.adapters._evalbase import (
     relative,
     uint8_rgb,
 )
+from gp2.data.base import RawSample
 from gp2.data.io import SampleReadError
 from gp2.registry import DATASETS
 
@@ -81,7 +82,7 @@ class TUMLiSplit(EvalDepthDataset):
         """``<seqid>_<frame>``, the file name without ``.jpg.h5``."""
         return Path(row["h5"]).name[: -len(SUFFIX)]
 
-    def read(self, row: dict[str, str]) -> dict[str, Any]:
+    def read(self, row: dict[str, str]) -> RawSample:
         path = self.path(row, "h5")
         image, depth, intrinsics = guarded(path, "the Li et al. h5 keys", lambda: _read_h5(path))
         height, width = depth.shape

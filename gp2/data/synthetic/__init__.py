@@ -1,4 +1,4 @@
-"""Procedural 3D scenes with exact geometry: the embedded default data (DESIGN.md §4).
+"""Procedural 3D scenes with exact geometry: the embedded default data (docs/design.md §4).
 
     >>> from gp2.data.synthetic import render_scene, render_stereo
     >>> s = render_scene(seed=3, height=128, width=128, kind="indoor")
