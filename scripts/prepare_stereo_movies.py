@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,6 +29,7 @@ from gp2.data.adapters.stereo_movies import StereoMovies
 from gp2.data.io import write_image_rgb, write_pfm
 from gp2.data.manifest import write_manifest
 from gp2.data.stereo import default_num_disparities, disparity_from_stereo, keep_image
+from gp2.fileio import write_text_atomic
 
 LAYOUTS = ("sbs", "tb")
 
@@ -159,9 +159,7 @@ def prepare(videos: list[Path], out: Path, args: argparse.Namespace) -> dict:
     }
     path = out / args.split / "summary.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(summary, indent=1) + "\n")
     return summary
 
 

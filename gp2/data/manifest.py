@@ -1,21 +1,33 @@
 """Manifests: the file lists that tie a dataset split to the files of a dataset as extracted.
 
 A manifest is a text file ``<dataset>/<split>.txt``: ``# key: value`` header lines (dataset, split,
-count, columns, gp2_version), then one sample per line, its columns separated by tabs, each a path
-relative to the dataset root (or a plain value such as a frame id). Lookup order for
-``resolve_manifest``: an explicit path, ``$GP2_MANIFEST_DIR``, ``<root>/data_manifests``, then the
-repository's ``data_manifests/``.
+count, columns, gp2_version, root), then one sample per line, its columns separated by tabs, each
+a path relative to the dataset root (or a plain value such as a frame id).
+
+Manifests live with the data, never in the package: :func:`manifest_write_path` puts the one of a
+root at ``<root>/.gp2_manifests/<dataset>/<split>.txt``, or, when the root is not writable, in
+the cache ``$GP2_CACHE/manifests/`` (default ``~/.cache/gp2/manifests/``) under a folder named
+by the root's name and a hash of its resolved path. Lookup order for :func:`resolve_manifest`:
+an explicit path, ``$GP2_MANIFEST_DIR``, ``<root>/data_manifests`` (datasets written with their
+own manifest: synthetic scenes, stereo movies), ``<root>/.gp2_manifests``, then the cache.
+
+The repository's ``data_manifests/official/<dataset>_<split>.txt`` hold the official sample ids
+of the evaluation splits (:func:`official_ids`), which the completeness check compares against.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import gp2
+from gp2.fileio import write_text_atomic
 
-REPO_MANIFEST_DIR = Path(__file__).resolve().parents[2] / "data_manifests"
+MANIFEST_FOLDER = ".gp2_manifests"  # beside the data, inside the dataset root
+OWN_MANIFEST_FOLDER = "data_manifests"  # what writers of whole datasets put in their root
+OFFICIAL_LIST_DIR = Path(__file__).resolve().parents[2] / "data_manifests" / "official"
 
 
 @dataclass
@@ -41,9 +53,8 @@ def write_manifest(
     rows: list[dict[str, str]],
     **extra_header: str,
 ) -> Path:
-    """Write a manifest atomically (temp file + rename) and return its path."""
+    """Write a manifest atomically (``gp2.fileio``) and return its path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     columns = tuple(columns)
     header = {
         "dataset": dataset,
@@ -59,9 +70,7 @@ def write_manifest(
         if any("\t" in v or "\n" in v for v in values):
             raise ValueError(f"manifest values may not contain tabs or newlines: {values}")
         lines.append("\t".join(values))
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -102,6 +111,19 @@ def read_manifest(path: str | Path) -> Manifest:
     )
 
 
+def cache_root() -> Path:
+    """The gp2 cache folder: ``$GP2_CACHE``, else ``~/.cache/gp2``."""
+    return Path(os.environ.get("GP2_CACHE") or Path.home() / ".cache" / "gp2")
+
+
+def cached_manifest_dir(root: str | Path) -> Path:
+    """The cache folder of the manifests of ``root``: its name plus a hash of its resolved path,
+    so two roots of one name never share manifests."""
+    resolved = Path(root).resolve()
+    key = hashlib.sha1(str(resolved).encode()).hexdigest()[:12]
+    return cache_root() / "manifests" / f"{resolved.name or 'root'}-{key}"
+
+
 def manifest_candidates(dataset: str, split: str, root: str | Path | None) -> list[Path]:
     """Where :func:`resolve_manifest` looks, in order."""
     relative = Path(dataset) / f"{split}.txt"
@@ -109,9 +131,32 @@ def manifest_candidates(dataset: str, split: str, root: str | Path | None) -> li
     if os.environ.get("GP2_MANIFEST_DIR"):
         places.append(Path(os.environ["GP2_MANIFEST_DIR"]) / relative)
     if root is not None:
-        places.append(Path(root) / "data_manifests" / relative)
-    places.append(REPO_MANIFEST_DIR / relative)
+        places.append(Path(root) / OWN_MANIFEST_FOLDER / relative)
+        places.append(Path(root) / MANIFEST_FOLDER / relative)
+        places.append(cached_manifest_dir(root) / relative)
     return places
+
+
+def manifest_write_path(dataset: str, split: str, root: str | Path) -> Path:
+    """Where a manifest made for ``root`` goes: ``<root>/.gp2_manifests/`` when the root is
+    writable, else the cache (both are places :func:`resolve_manifest` looks)."""
+    relative = Path(dataset) / f"{split}.txt"
+    beside = Path(root) / MANIFEST_FOLDER
+    writable = beside.is_dir() and os.access(beside, os.W_OK)
+    if writable or (not beside.exists() and os.access(root, os.W_OK)):
+        return beside / relative
+    return cached_manifest_dir(root) / relative
+
+
+def official_ids(dataset: str, split: str, folder: str | Path | None = None) -> list[str] | None:
+    """The official sample ids of ``dataset``/``split`` from ``<folder>/<dataset>_<split>.txt``
+    (default folder :data:`OFFICIAL_LIST_DIR`; one id per line, ``#`` lines are comments), or
+    None when there is no such list."""
+    path = Path(OFFICIAL_LIST_DIR if folder is None else folder) / f"{dataset}_{split}.txt"
+    if not path.is_file():
+        return None
+    lines = (line.strip() for line in path.read_text(encoding="utf-8").splitlines())
+    return [line for line in lines if line and not line.startswith("#")]
 
 
 def resolve_manifest(

@@ -7,7 +7,9 @@ masks). The protocol's cap and border crop are *not* applied here: the class att
 
 A partial download must never be evaluated silently, so each adapter's ``survey`` lists both the
 complete samples it finds and what is missing; :meth:`EvalDepthDataset.missing_report` turns that
-into "found N of M, missing: ...".
+into "found N of M, missing: ...", M being the length of the split's official id list
+(``data_manifests/official/<dataset>_<split>.txt``) where the repository has one, else the split's
+official count.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from gp2.data.base import DepthDataset
 from gp2.data.io import SampleReadError
+from gp2.data.manifest import official_ids
 from gp2.structures import Supervision, TargetKind
 
 T = TypeVar("T")
@@ -83,7 +86,7 @@ class EvalDepthDataset(DepthDataset):
     """Base of the evaluation adapters: metric depth (m), split ``"test"`` = the protocol's set.
 
     Subclasses set ``name``, ``protocol``, ``columns``, ``expected_counts`` and implement
-    ``read(row)`` and ``survey(root, split)``.
+    ``read(row)``, ``row_id(row)`` and ``survey(root, split)``.
     """
 
     supervision: ClassVar[str] = Supervision.METRIC
@@ -98,6 +101,14 @@ class EvalDepthDataset(DepthDataset):
             raise ValueError(f"{cls.name}: unknown split {split!r}; known: {', '.join(cls.splits)}")
 
     @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
+        """The sample id of a manifest row (what official lists name); see ``sample_id``."""
+        raise NotImplementedError
+
+    def sample_id(self, row: dict[str, str]) -> str:
+        return self.row_id(row)
+
+    @classmethod
     def survey(cls, root: Path, split: str) -> Survey:
         """Complete samples (manifest rows) and missing files of ``split`` under ``root``."""
         raise NotImplementedError
@@ -108,8 +119,15 @@ class EvalDepthDataset(DepthDataset):
         return cls.survey(Path(root), split).rows
 
     @classmethod
-    def missing_report(cls, root: str | Path, split: str = "test") -> MissingReport:
-        """Found vs expected samples of ``split`` under ``root``, and what is missing."""
+    def missing_report(
+        cls, root: str | Path, split: str = "test", official_dir: str | Path | None = None
+    ) -> MissingReport:
+        """Found vs expected samples of ``split`` under ``root``, and what is missing.
+
+        Expected are the ids of the official list ``<official_dir>/<name>_<split>.txt``
+        (default ``gp2.data.manifest.OFFICIAL_LIST_DIR``) when it exists, else the split's
+        official count (``expected_counts``).
+        """
         root = Path(root)
         if not root.is_dir():
             survey = Survey(missing=[f"{root} (the dataset root is not a folder)"])
@@ -118,8 +136,15 @@ class EvalDepthDataset(DepthDataset):
                 survey = cls.survey(root, split)
             except SampleReadError as err:  # e.g. a corrupt index file: report, don't crash
                 survey = Survey(missing=[str(err)])
-        expected = cls.expected_counts.get(split)
         missing = list(survey.missing)
+        ids = official_ids(cls.name, split, official_dir)
+        if ids is not None:
+            present = {cls.row_id(row) for row in survey.rows}
+            absent = [i for i in ids if i not in present]
+            missing += [f"sample {i} (in the official list)" for i in absent]
+            found = len(ids) - len(absent)
+            return MissingReport(cls.name, split, root, found, len(ids), tuple(missing))
+        expected = cls.expected_counts.get(split)
         unaccounted = (expected or 0) - len(survey.rows)
         if unaccounted > 0 and not missing:
             missing.append(

@@ -135,7 +135,8 @@ class ETH3D(EvalDepthDataset):
                 survey.add(paths, root)
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """``<scene>__DSC_XXXX``."""
         scene = Path(row["images"]).parts[0]
         return f"{scene}__{Path(row['depth']).stem}"

@@ -33,6 +33,7 @@ from gp2.data.adapters.redweb import find_subdir
 from gp2.data.base import DepthDataset, RawSample
 from gp2.data.io import SampleReadError, read_image_rgb
 from gp2.data.stereo import disparity_from_stereo, keep_image
+from gp2.fileio import atomic_path
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind
 
@@ -72,10 +73,9 @@ def cached_disparity(
     disparity, valid = disparity_from_stereo(left_rgb, right_rgb, **params)
     disparity, valid = np.asarray(disparity, np.float32), np.asarray(valid, bool)
     valid &= np.isfinite(disparity)
-    cache_file.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache_file.with_name(cache_file.name + ".tmp.npz")
-    np.savez_compressed(tmp, disparity=disparity, valid=valid)
-    os.replace(tmp, cache_file)
+    # A file object: given a name, savez would append ".npz" to the temp file's name.
+    with atomic_path(cache_file) as tmp, open(tmp, "wb") as handle:
+        np.savez_compressed(handle, disparity=disparity, valid=valid)
     return disparity, valid
 
 

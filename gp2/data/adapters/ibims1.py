@@ -94,7 +94,8 @@ class IBims1(EvalDepthDataset):
             survey.rows.append(row)
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """The image name of ``imagelist.txt``, e.g. ``corridor_01``."""
         return Path(row["mat"] or row["depth"]).stem
 

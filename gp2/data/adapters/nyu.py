@@ -100,7 +100,8 @@ class NYUv2(EvalDepthDataset):
             )
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """The 1-based MATLAB index of the image in the labelled set, e.g. ``"0001"``."""
         return f"{int(row['index']) + 1:04d}"
 

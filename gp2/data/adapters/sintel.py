@@ -111,7 +111,8 @@ class SintelFinal(EvalDepthDataset):
                     survey.rows.append({k: relative(p, root) for k, p in paths.items()})
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """``<seq>__frame_%04d``."""
         path = Path(row["depth"])
         return f"{path.parent.name}__{path.stem}"

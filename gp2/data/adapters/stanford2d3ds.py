@@ -77,7 +77,8 @@ class Stanford2D3DS(EvalDepthDataset):
                 survey.add(paths, root)
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """``<area>__camera_<uuid>_<room>_<i>_frame_<j>``."""
         path = Path(row["image"])
         return f"{path.parts[0]}__{path.name[: -len('_domain_rgb.png')]}"

@@ -3,9 +3,9 @@
     build_dataset("synthetic", root=None, split="train", num=1000, size=(128, 128), seed=0)
     build_dataset("synthetic", root="data/synthetic", split="test")   # written by make_synthetic.py
 
-``root=None`` renders each sample from its scene seed (no files); ``root=DIR`` reads the layout of
-``scripts/make_synthetic.py`` through ``DIR/data_manifests/synthetic/<split>.txt``. Both give the
-same samples: images are quantised to 8 bits in both. Native supervision is metric depth;
+``root=None`` renders each sample from its scene seed (no files); ``root=DIR`` reads the layout
+of ``gp2.data.synthetic.make_synthetic`` through ``DIR/data_manifests/synthetic/<split>.txt``.
+Both give the same samples: images are quantised to 8 bits in both. Native supervision is metric depth;
 ``supervision="uts"`` or ``"utss"`` converts it (``utss_source="affine"``: ``a/d + b`` with random
 ``a, b``), or ``utss_source="stereo"`` matches the rendered stereo pair with ``gp2.data.stereo``
 (realistic stereo noise; pixels failing the left-right check are invalid). Scene seeds of the
@@ -24,47 +24,26 @@ import numpy as np
 from gp2.data.base import DepthDataset, RawSample, to_sample
 from gp2.data.io import read_image_rgb, read_pfm, read_png_uint16
 from gp2.data.manifest import read_manifest, resolve_manifest
-from gp2.data.synthetic import FAR_M, KINDS, NEAR_M, render_scene, render_stereo, scene_config
+from gp2.data.stereo import disparity_from_stereo
+from gp2.data.synthetic import FAR_M, KINDS, NEAR_M, scene_config
+from gp2.data.synthetic.writer import (  # noqa: F401  (COLUMNS, scene_seed: re-exported)
+    COLUMNS,
+    PATH_COLUMNS,
+    SPLIT_CODES,
+    quantise_rgb,
+    render_row,
+    scene_rows,
+    scene_seed,
+)
 from gp2.registry import DATASETS
 from gp2.structures import Sample, Supervision, TargetKind
 
-COLUMNS = ("id", "seed", "kind", "image", "depth", "intrinsics", "normals", "plane_id", "right")
-PATH_COLUMNS = ("image", "depth", "intrinsics", "normals", "plane_id", "right")
-SPLIT_CODES = {"train": 0, "test": 1, "val": 2}
 UTSS_SOURCES = ("affine", "stereo")
 DEFAULT_SIZE = (128, 128)
 
 
-def scene_seed(split: str, base_seed: int, index: int) -> int:
-    """The scene seed of sample ``index``: disjoint between splits and base seeds by construction
-    (base seed, split code and index occupy separate bit fields)."""
-    if split not in SPLIT_CODES:
-        raise ValueError(f"synthetic split must be one of {sorted(SPLIT_CODES)}, got {split!r}")
-    if not 0 <= index < 2**32 or base_seed < 0:
-        raise ValueError(f"need 0 <= index < 2**32 and seed >= 0, got {index}, {base_seed}")
-    return (int(base_seed) << 36) | (SPLIT_CODES[split] << 32) | int(index)
-
-
-def scene_rows(split: str, num: int, base_seed: int, kinds: tuple[str, ...]) -> list[dict]:
-    """Manifest rows of ``num`` procedural samples (path columns empty); kinds alternate."""
-    return [
-        {
-            "id": f"{split}_{i:06d}",
-            "seed": str(scene_seed(split, base_seed, i)),
-            "kind": kinds[i % len(kinds)],
-            **{c: "" for c in PATH_COLUMNS},
-        }
-        for i in range(num)
-    ]
-
-
 def _canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
-
-
-def quantise_rgb(image: np.ndarray) -> np.ndarray:
-    """Float RGB in [0,1] -> the values an 8-bit PNG round trip gives (as write_image_rgb)."""
-    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).astype(np.float32) / 255.0
 
 
 @DATASETS.register("synthetic")
@@ -197,15 +176,8 @@ class SyntheticDataset(DepthDataset):
     def render(self, row: dict[str, str], need_right: bool) -> RawSample:
         """The scene of ``row`` rendered (a stereo pair when ``need_right``), images quantised
         to 8 bits as on disk."""
-        height, width = self.settings["size"]
-        seed, kind, cfg = int(row["seed"]), row["kind"], self.scene_config
-        if need_right:
-            out = render_stereo(seed, height, width, self.settings["baseline"], kind, config=cfg)
-            out["right"] = quantise_rgb(out["right"])
-        else:
-            out = render_scene(seed, height, width, kind, config=cfg)
-        out["image"] = quantise_rgb(out["image"])
-        return out
+        size, baseline = self.settings["size"], self.settings["baseline"]
+        return render_row(row, size, self.scene_config, baseline, need_right)
 
     def read_views(self, row: dict[str, str], need_right: bool) -> RawSample:
         """Numpy views of one sample: image, depth, mask, intrinsics, normals [H,W,3], plane_id,
@@ -248,8 +220,6 @@ class SyntheticDataset(DepthDataset):
     def read_stereo(self, row: dict[str, str]) -> RawSample:
         """A UTSS sample: disparity (pixels) matched from the pair, valid where the LR check
         holds."""
-        from gp2.data.stereo import disparity_from_stereo
-
         views = self.read_views(row, need_right=True)
         disparity, valid = disparity_from_stereo(
             views["image"], views["right"], **self.stereo_params

@@ -78,7 +78,8 @@ class TUMLiSplit(EvalDepthDataset):
             survey.missing += _count_gaps(present, folder)
         return survey
 
-    def sample_id(self, row: dict[str, str]) -> str:
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
         """``<seqid>_<frame>``, the file name without ``.jpg.h5``."""
         return Path(row["h5"]).name[: -len(SUFFIX)]
 

@@ -39,6 +39,7 @@ __all__ = [
     "TEXTURE_NAMES",
     "SceneConfig",
     "auto_baseline",
+    "make_synthetic",
     "render_scene",
     "render_stereo",
     "scene_config",
@@ -142,3 +143,7 @@ def render_stereo(
         baseline=float(baseline), disparity=disparity,
     )  # fmt: skip
     return left
+
+
+# Last: the writer renders with the functions above (and is no part of rendering itself).
+from gp2.data.synthetic.writer import make_synthetic  # noqa: E402
