@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import torch
 
-from gp2.losses import build_loss, loss_names, reduce_batch
+from gp2.losses import build_loss, loss_names
 
 
 def _std_norm(x: torch.Tensor) -> torch.Tensor:
@@ -136,7 +136,7 @@ def main() -> None:
     for name in names:
         seeded = {"seed": 0} if name in ("leres", "edge_ranking") else {}
         loss = build_loss(name, **seeded)
-        batched = lambda l, t, m, u, loss=loss: reduce_batch(loss(l, t, m, u)[0], m)  # noqa: E731
+        batched = lambda l, t, m, u, loss=loss: loss.reduce(loss(l, t, m, u)[0], m)  # noqa: E731
         kind, loop = loop_baseline(name)
         t_batched, v_batched = time_fwd_bwd(batched, inputs, args.repeats)
         t_loop, v_loop = time_fwd_bwd(loop, inputs, args.repeats)

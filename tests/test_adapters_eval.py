@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import scipy.io
 
-from gp2.data import SampleReadError, build_dataset
+from gp2.data import SampleReadError, build_dataset, manifest
 from gp2.data.io import write_image_rgb
+from gp2.data.manifest import manifest_write_path, write_manifest
 from gp2.registry import DATASETS
 from tests.fixtures.eval_datasets import WRITERS, depth_pattern, invalid_corner, write_fixture
 
@@ -28,6 +29,12 @@ CASES = [
     ("stanford2d3ds", {}, 1.0 / 512.0),
 ]
 IDS = [f"{name}-{opts.get('release', '')}".rstrip("-") for name, opts, _ in CASES]
+
+
+@pytest.fixture(autouse=True)
+def no_official_lists(tmp_path, monkeypatch):
+    """Fixture ids are not the official ones: completeness counts against expected_counts."""
+    monkeypatch.setattr(manifest, "OFFICIAL_LIST_DIR", tmp_path / "no_official_lists")
 
 
 @pytest.fixture(params=CASES, ids=IDS)
@@ -187,13 +194,10 @@ def test_make_manifest_script_writes_the_same_rows(tmp_path):
 
 def _manifest(root: Path, name: str) -> Path:
     """Write the ``train`` manifest of ``name`` under ``root`` (fixtures write only ``test``)."""
-    from gp2.data.manifest import write_manifest
-
     adapter = DATASETS.get(name)
     rows = adapter.scan(root, "train")
-    return write_manifest(
-        root / "data_manifests" / name / "train.txt", name, "train", adapter.columns, rows
-    )
+    path = manifest_write_path(name, "train", root)
+    return write_manifest(path, name, "train", adapter.columns, rows)
 
 
 def test_ibims_raw_masks_are_read_at_their_bit_depth(tmp_path):

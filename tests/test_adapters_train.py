@@ -221,8 +221,8 @@ def test_holopix_filter_cache_and_ids(tmp_path, monkeypatch):
     valid = sample["mask"][0].numpy()
     disparity = sample["target"][0].numpy()
     truth_px = truth["target"][truth["ids"][0]]
-    assert valid.mean() > 0.8 and keep_image(disparity, valid)[0]
-    assert np.mean(np.abs(disparity - truth_px)[valid] > 1.0) < 0.05  # pixels, left view
+    assert valid.mean() > 0.85 and keep_image(disparity, valid)[0]  # measured 86.8 %
+    assert np.mean(np.abs(disparity - truth_px)[valid] > 1.0) < 0.015  # measured 0.9 %
 
 
 def test_holopix_recomputes_a_truncated_cache_and_names_a_truncated_view(tmp_path, monkeypatch):

@@ -160,14 +160,32 @@ def test_uts_known_value():
     )
 
 
-def test_local_masked_median_equals_geometry_masked_median():
-    from gp2.geometry import masked_median as reference
-    from gp2.losses.core import masked_median
+def test_the_losses_use_the_one_masked_median_of_geometry():
+    from gp2 import geometry
+    from gp2.losses import core, midas
 
+    assert core.masked_median is geometry.masked_median is midas.masked_median
     l, _, m, _ = make_batch(12, b=5, h=7, w=8, keep=0.5)
     m[3] = False
-    dirty = torch.where(m, l, torch.tensor(float("nan")))
-    assert torch.equal(masked_median(dirty, m), reference(l, m))
+    dirty = torch.where(m, l, torch.tensor(float("nan")))  # NaN where invalid: never read
+    got = geometry.masked_median(dirty, m)
+    expected = [float(l[i][m[i]].median()) if m[i].any() else 0.0 for i in range(5)]
+    assert got.tolist() == expected  # exactly torch.median's lower median per image
+
+
+@pytest.mark.parametrize("name", ["gp2", "midas", "silog", "leres"])
+def test_a_built_loss_owns_min_valid_and_reduces_with_it(name):
+    l, d, m, u = make_batch(21, b=4)
+    m[1] = False
+    m[1, 0, 0, :7] = True  # 7 valid pixels: counted with min_valid 5, not with 10
+    for min_valid in (5, 10):
+        loss = build_loss(name, min_valid=min_valid)
+        assert loss.min_valid == min_valid and loss.config["min_valid"] == min_valid
+        per_image, terms = loss(l, d, m, u)
+        assert torch.equal(loss.reduce(per_image, m), reduce_batch(per_image, m, min_valid))
+        for per_term in terms.values():
+            assert torch.equal(loss.reduce(per_term, m), reduce_batch(per_term, m, min_valid))
+    assert build_loss(name).min_valid == 10
 
 
 @pytest.mark.parametrize("rows", ["all_uts", "no_uts"])

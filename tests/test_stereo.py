@@ -34,9 +34,10 @@ def test_bad_pixel_rate_on_rendered_pairs_is_bounded():
         keep = valid & s["mask"]  # the sky is matched at ~0 px but has no ground truth
         rates.append(bad_pixel_rate(disparity, keep, s["disparity"], threshold_px=2.0))
         fractions.append(valid.mean())
-    # Measured here: bad-2 <= 0.4 % of the kept pixels, ~93 % of the pixels kept.
-    assert np.mean(rates) < 0.03 and max(rates) < 0.08
-    assert np.mean(fractions) > 0.75
+    # Measured here: bad-2 0.43 % of the kept pixels on average (worst image 1.0 %), 95.5 % of
+    # the pixels kept.
+    assert np.mean(rates) < 0.006 and max(rates) < 0.015
+    assert np.mean(fractions) > 0.93
 
 
 def test_lr_threshold_only_removes_pixels():

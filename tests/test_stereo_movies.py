@@ -77,7 +77,8 @@ def test_prepare_sbs_video_writes_a_filtered_utss_dataset(tmp_path, capsys):
         truth = truths[second]
         mask = s["mask"][0].numpy() & truth["mask"]
         rates.append(bad_pixel_rate(s["target"][0].numpy(), mask, truth["disparity"]))
-    assert np.mean(rates) < 0.05 and max(rates) < 0.1, rates  # after MJPG compression
+    # After MJPG compression; measured: 3.1 % on average, 6.6 % on the worst frame.
+    assert np.mean(rates) < 0.04 and max(rates) < 0.08, rates
     assert [r["image"] for r in ds.scan(out, "train")] == [r["image"] for r in ds.rows]
 
 

@@ -11,7 +11,14 @@ import torch
 
 from gp2.data import build_dataset
 from gp2.data.adapters.synthetic import SyntheticDataset
-from gp2.data.synthetic import FAR_M, NEAR_M, render_scene, render_stereo, scene_config
+from gp2.data.synthetic import (
+    FAR_M,
+    NEAR_M,
+    make_synthetic,
+    render_scene,
+    render_stereo,
+    scene_config,
+)
 from gp2.geometry import unproject
 
 SEEDS = [(0, "indoor"), (1, "outdoor"), (2, "indoor"), (3, "outdoor"), (4, "any"), (5, "any")]
@@ -140,7 +147,11 @@ SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def _make_synthetic():
-    return runpy.run_path(str(SCRIPTS / "make_synthetic.py"))["make_synthetic"]
+    return make_synthetic
+
+
+def test_the_script_is_a_thin_cli_over_the_library():
+    assert runpy.run_path(str(SCRIPTS / "make_synthetic.py"))["make_synthetic"] is make_synthetic
 
 
 def _assert_same_sample(a: dict, b: dict) -> None:

@@ -7,8 +7,9 @@
 of ``gp2.data.synthetic.make_synthetic`` through ``DIR/data_manifests/synthetic/<split>.txt``.
 Both give the same samples: images are quantised to 8 bits in both. Native supervision is
 metric depth; ``supervision="uts"`` or ``"utss"`` converts it (``utss_source="affine"``:
-``a/d + b`` with random ``a, b``), or ``utss_source="stereo"`` matches the rendered stereo pair with ``gp2.data.stereo``
-(realistic stereo noise; pixels failing the left-right check are invalid). Scene seeds of the
+``a/d + b`` with random ``a, b``), or ``utss_source="stereo"`` matches the rendered stereo pair
+with ``gp2.data.stereo`` (realistic stereo noise; pixels failing the left-right check are
+invalid). Scene seeds of the
 splits are disjoint by construction. Samples add ``normals`` float32 [3,H,W] (camera frame) and
 ``plane_id`` int64 [1,H,W] (-1 = not a plane).
 """
