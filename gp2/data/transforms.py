@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from gp2.data.base import Transform
-from gp2.structures import Batch, Sample, is_uts
+from gp2.structures import Batch, Sample, TargetKind, is_uts
 
 # How each known spatial key is resampled (kind) and what fills padding. Other [C,H,W]
 # tensors are handled by dtype: bool like a mask, integers like labels, floats nearest.
@@ -178,7 +178,7 @@ def resize_sample(
         if kind == "image":
             out[key] = _resize_image(value, (new_h, new_w))
         elif kind == "target" and target_interp == "linear":
-            inverse = sample.get("target_kind", "depth") == "depth"
+            inverse = sample.get("target_kind", TargetKind.DEPTH) == TargetKind.DEPTH
             out["target"], out["mask"] = _resize_target_linear(
                 value, sample["mask"], (new_h, new_w), inverse
             )
