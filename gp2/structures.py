@@ -84,8 +84,8 @@ class Sample(_SampleRequired, total=False):
 
     intrinsics: Tensor  # float32 [3,3], pixels of this (augmented) image
     normals: Tensor  # float32 [3,H,W], camera frame (synthetic scenes)
-    plane_ids: Tensor  # int [1,H,W], -1 = no plane (synthetic scenes)
-    sky: Tensor  # bool [1,H,W]
+    plane_id: Tensor  # int64 [1,H,W], -1 = no plane (synthetic scenes)
+    num_skipped: int  # unreadable samples the adapter replaced to serve this one (training)
 
 
 class _BatchRequired(TypedDict):
@@ -93,6 +93,7 @@ class _BatchRequired(TypedDict):
     target: Tensor  # float32 [B,1,H,W]
     mask: Tensor  # bool [B,1,H,W]
     is_uts: Tensor  # bool [B]: which rows take the UTS term (``is_uts`` of each supervision)
+    target_kind: list[str]
     supervision: list[str]
     dataset: list[str]
     id: list[str]
@@ -102,4 +103,7 @@ class Batch(_BatchRequired, total=False):
     """Samples stacked by ``gp2.data.loader.collate``; optional keys as in :class:`Sample`."""
 
     intrinsics: Tensor  # float32 [B,3,3]
-    plane_ids: Tensor  # int [B,1,H,W]
+    normals: Tensor  # float32 [B,3,H,W]
+    plane_id: Tensor  # int64 [B,1,H,W]
+    num_skipped_per_sample: list[int]
+    num_skipped: int  # sum of num_skipped_per_sample
