@@ -6,8 +6,8 @@
 Times, side by side on the same machine and image: (a) the forward pass alone at network
 resolution (shorter side 384, multiple of 32); (b) the rest of the evaluation path at full GT
 resolution: cv2 resize of the input, bilinear upsampling of the log-depth to the GT size,
-validity mask, UTS and UTSS alignment and all depth metrics (plus point metrics with
-``--protocol synthetic``). Prints medians in ms and the ratio (b)/(a); the target is < 10 %.
+validity mask, both alignments, all depth metrics and the built-in row metrics (plus point
+metrics with ``--protocol synthetic``). Prints medians in ms and the ratio (b)/(a); the target is < 10 %.
 """
 
 from __future__ import annotations
@@ -18,9 +18,11 @@ import time
 
 import torch
 
-from gp2.evaluation import get_protocol, network_input_size, score_prediction
-from gp2.evaluation.evaluator import prepare_sample, resize_image, resize_prediction
+from gp2.evaluation import get_protocol, score_prediction
+from gp2.evaluation.predictions import resize_image
+from gp2.evaluation.scoring import prepare_sample
 from gp2.models import build_model
+from gp2.models.inference import network_input_size
 
 
 def _median_ms(fn, repeats: int, device: str) -> float:
@@ -80,8 +82,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def overhead() -> None:
             resize_image(sample["image"], net_size)
-            up = resize_prediction(log_depth[0], gt_size)[0]
-            score_prediction(up, "log_depth", sample, protocol)
+            score_prediction(log_depth[0], "log_depth", sample, protocol)  # upsamples once
 
         forward_ms = _median_ms(forward, args.repeats, args.device)
         overhead_ms = _median_ms(overhead, args.repeats, args.device)

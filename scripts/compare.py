@@ -1,7 +1,7 @@
 """Merge several eval.py results into one ranked table, as the paper's Table 1.
 
     python scripts/compare.py runs/gp2_eval runs/midas_eval NAME=runs/other/summary.json
-        [--alignment default|uts|utss] [--out table.md]
+        [--alignment default|scale|scale_shift] [--out table.md]
 
 Each RESULT is an eval.py OUT folder or its summary.json, optionally prefixed ``NAME=`` (default
 name: the folder). Columns: each benchmark's headline metric (TUM δ, NYU δ, Sintel rel, ETH3D
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gp2.evaluation import ALIGNMENTS
 from gp2.evaluation.report import markdown_table, read_summary, write_text
 
 
@@ -29,7 +30,8 @@ def parse_result(item: str) -> tuple[str, Path]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", nargs="+", metavar="[NAME=]RESULT")
-    parser.add_argument("--alignment", choices=("default", "uts", "utss"), default="default")
+    choices = ("default", *(a.value for a in ALIGNMENTS))
+    parser.add_argument("--alignment", choices=choices, default="default")
     parser.add_argument("--out", type=Path, help="also write the table here")
     args = parser.parse_args(argv)
     results = {}

@@ -4,7 +4,8 @@
         (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
         --out OUT [--split test] [--max-samples N] [--allow-partial]
 
-Writes ``OUT/summary.json`` (``{dataset: {"uts": {...}, "utss": {...}, "num_samples": n}}``),
+Writes ``OUT/summary.json`` (``{dataset: {"scale": {...}, "scale_shift": {...}, "extra": {...},
+"num_samples": n}}``),
 ``OUT/<dataset>.csv`` (one row per sample) and ``OUT/table.md`` (the paper's Table 1 layout).
 Predictions are read from ``DIR/<dataset>/<id>.{npy,pfm,png}`` at any resolution; ``<id>`` is
 the sample's ``id``. ``synthetic`` needs no root: it renders its procedural test split.
@@ -20,16 +21,14 @@ from typing import Any
 
 import torch
 
-from gp2.evaluation import PREDICTION_SPACES, PROTOCOLS, get_protocol
-from gp2.evaluation.evaluator import (
-    evaluate_predictions,
-    file_predictor,
-    load_eval_model,
-    model_predictor,
-    open_eval_dataset,
-    saving_predictor,
-)
+from gp2.data.evalsets import open_eval_dataset
+from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, PROTOCOLS, get_protocol
+from gp2.evaluation.evaluator import evaluate_predictions
+from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
+from gp2.models.io import load_eval_model
+
+ALIGNMENT_CHOICES = ("default", *(a.value for a in ALIGNMENTS))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -53,7 +52,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--save-predictions", type=Path, help="also save DIR/<dataset>/<id>.npy")
     parser.add_argument("--name", default=None, help="row name in table.md (default: the source)")
     parser.add_argument(
-        "--alignment", choices=("default", "uts", "utss"), default="default",
+        "--alignment", choices=ALIGNMENT_CHOICES, default="default",
         help="alignment of table.md (default: picked by the output space; both are in the JSON)",
     )  # fmt: skip
     parser.add_argument("--synthetic-num", type=int, default=None, help="synthetic test images")
@@ -107,15 +106,17 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
     if note:
         print(f"warning: scoring a partial split: {note}", file=sys.stderr)
     if args.predictions is not None:
-        predictor, space = file_predictor(args.predictions, name, args.space), args.space
+        predictor, space = file_predictor(args.predictions, name), args.space
     else:
         predictor = model_predictor(model, args.device, args.short_side)
         space = getattr(model, "output_space", "log_depth")
+    writers = []
     if args.save_predictions is not None:
-        predictor = saving_predictor(predictor, args.save_predictions, name)
+        writers.append(PredictionWriter(args.save_predictions, name))
     summary = evaluate_predictions(
         dataset, predictor, space, protocol, device=args.device, batch_size=args.batch_size,
         progress=not args.no_progress, max_samples=args.max_samples, return_rows=True,
+        consumers=writers,
     )  # fmt: skip
     rows = summary.pop("rows")
     if args.max_samples is not None and args.max_samples < len(dataset):
@@ -151,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _headline_line(summary: dict[str, Any]) -> str:
     headline = summary["headline"]
-    values = {a: summary[a].get(headline) for a in ("uts", "utss")}
+    values = {a.value: summary[a.value].get(headline) for a in ALIGNMENTS}
     shown = ", ".join(f"{a} {headline} {v:.4f}" for a, v in values.items() if v is not None)
     return f"{shown} over {summary['num_samples']} samples"
 

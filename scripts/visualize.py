@@ -2,13 +2,13 @@
 
     python scripts/visualize.py --dataset NAME [--root DIR]
         (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
-        --out OUT [--num 4] [--alignment uts|utss] [--ascii]
+        --out OUT [--num 4] [--alignment scale|scale_shift] [--ascii]
 
 For each of the first ``--num`` samples, writes ``OUT/<dataset>/<id>.png`` (depth as inverse-depth
 colormap on one scale for GT and prediction, error = |d - d*| / d* from 0 to 0.5) and, when the
 sample has intrinsics, ``<id>_gt.ply`` / ``<id>_pred.ply`` (x y z red green blue, opens in
 MeshLab / Open3D) and ``<id>_points.png`` (both clouds rendered from the same oblique view).
-The prediction shown is aligned to the GT as the protocol does (``--alignment``, default uts).
+The prediction shown is aligned to the GT as the protocol does (``--alignment``, default scale).
 """
 
 from __future__ import annotations
@@ -20,17 +20,14 @@ import cv2
 import numpy as np
 import torch
 
-from gp2.evaluation import PREDICTION_SPACES, get_protocol
-from gp2.evaluation.evaluator import (
-    align_prediction,
-    file_predictor,
-    load_eval_model,
-    model_predictor,
-    open_eval_dataset,
-    prepare_sample,
-)
+from gp2.data.evalsets import open_eval_dataset
+from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, RowHook, ScoredSample, get_protocol
+from gp2.evaluation.evaluator import evaluate_predictions
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
+from gp2.evaluation.predictions import file_predictor, model_predictor
 from gp2.evaluation.report import colorize_depth, colorize_error, side_by_side, write_png
+from gp2.models.io import load_eval_model
+from gp2.structures import Alignment
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -46,7 +43,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--split", default=None)
     parser.add_argument("--num", type=int, default=4, help="samples to draw (the first N)")
-    parser.add_argument("--alignment", choices=("uts", "utss"), default="uts")
+    parser.add_argument(
+        "--alignment", choices=[a.value for a in ALIGNMENTS], default=Alignment.SCALE.value
+    )
     parser.add_argument("--ascii", action="store_true", help="ASCII PLY (default: binary)")
     parser.add_argument("--short-side", type=int, default=384)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -96,6 +95,22 @@ def write_clouds(folder: Path, sample: dict, depth_pred, valid, binary: bool) ->
     write_png(folder / f"{sample['id']}_points.png", side_by_side([v[:, :, ::-1] for v in views]))
 
 
+def drawing_hook(folder: Path, alignment: Alignment, binary: bool) -> RowHook:
+    """A row hook that draws each scored sample (and adds no column)."""
+
+    def draw(scored: ScoredSample) -> dict[str, float | None]:
+        sample = scored.sample
+        depth_pred = scored.aligned[alignment][0, 0].cpu().numpy()
+        valid = scored.valid[0, 0].cpu().numpy()
+        write_png(folder / f"{sample['id']}.png", draw_sample(sample, depth_pred, valid))
+        if sample.get("intrinsics") is not None:
+            write_clouds(folder, sample, depth_pred, valid, binary=binary)
+        print(f"wrote {folder / sample['id']}.png")
+        return {}
+
+    return draw
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     protocol = get_protocol(args.dataset)
@@ -103,22 +118,16 @@ def main(argv: list[str] | None = None) -> int:
         args.dataset, args.root, args.split, allow_partial=True, manifest_dir=args.out / "manifests"
     )
     if args.predictions is not None:
-        predictor, space = file_predictor(args.predictions, args.dataset, args.space), args.space
+        predictor, space = file_predictor(args.predictions, args.dataset), args.space
     else:
         model = load_eval_model(args.checkpoint, args.model, args.weights, args.device)
         predictor = model_predictor(model, args.device, args.short_side)
         space = getattr(model, "output_space", "log_depth")
-    folder = args.out / args.dataset
-    for index in range(min(args.num, len(dataset))):
-        sample = prepare_sample(dataset[index], protocol)
-        prediction = predictor([sample])[0].to(args.device)
-        aligned, _, valid = align_prediction(prediction, space, sample, protocol)
-        depth_pred = aligned[args.alignment][0, 0].cpu().numpy()
-        valid_np = valid[0, 0].cpu().numpy()
-        write_png(folder / f"{sample['id']}.png", draw_sample(sample, depth_pred, valid_np))
-        if sample.get("intrinsics") is not None:
-            write_clouds(folder, sample, depth_pred, valid_np, binary=not args.ascii)
-        print(f"wrote {folder / sample['id']}.png")
+    hook = drawing_hook(args.out / args.dataset, Alignment(args.alignment), not args.ascii)
+    evaluate_predictions(
+        dataset, predictor, space, protocol, device=args.device, progress=False,
+        max_samples=args.num, row_hooks=[hook],
+    )  # fmt: skip
     return 0
 
 

@@ -71,7 +71,7 @@ def test_checkpoint_run_writes_summary_csv_and_table(world):
     assert sorted(summary) == sorted(DATASETS)
     for name, result in summary.items():
         assert result["num_samples"] == 2, name
-        for alignment in ("uts", "utss"):
+        for alignment in ("scale", "scale_shift"):
             assert set(DEPTH_METRICS) <= set(result[alignment]), name
             assert 0 <= result[alignment]["delta1_err"] <= 1
             assert result[alignment]["rel"] > 0  # an untrained model is not perfect
@@ -80,7 +80,7 @@ def test_checkpoint_run_writes_summary_csv_and_table(world):
         # fixtures hold 2 samples, not the whole split; synthetic is generated in full
         assert ("partial" in result) == (name != "synthetic"), name
     for name in ("stanford2d3ds", "synthetic"):
-        assert "uts_point_rmse" in _csv(world["out"] / f"{name}.csv")[0]
+        assert "scale_point_rmse" in _csv(world["out"] / f"{name}.csv")[0]
     table = (world["out"] / "table.md").read_text()
     assert table.splitlines()[0].startswith("| method | tum δ>1.25 | nyu δ>1.25 | sintel rel")
 
@@ -93,8 +93,8 @@ def test_predictions_mode_reproduces_checkpoint_mode(world):
         assert _csv(out / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
     a = json.loads((out / "summary.json").read_text())
     b = json.loads((world["out"] / "summary.json").read_text())
-    assert {k: (v["uts"], v["utss"]) for k, v in a.items()} == {
-        k: (v["uts"], v["utss"]) for k, v in b.items()
+    assert {k: (v["scale"], v["scale_shift"]) for k, v in a.items()} == {
+        k: (v["scale"], v["scale_shift"]) for k, v in b.items()
     }
 
 
@@ -110,10 +110,10 @@ def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
     assert eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     for name, result in summary.items():
-        assert result["uts"]["rel"] == pytest.approx(0, abs=1e-5), name
-        assert result["uts"]["delta1_err"] == 0, name
+        assert result["scale"]["rel"] == pytest.approx(0, abs=1e-5), name
+        assert result["scale"]["delta1_err"] == 0, name
     for name in ("stanford2d3ds", "synthetic"):
-        assert summary[name]["uts"]["point_rmse"] == pytest.approx(0, abs=1e-4), name
+        assert summary[name]["scale"]["point_rmse"] == pytest.approx(0, abs=1e-4), name
 
 
 def test_missing_prediction_file_names_the_sample(world, tmp_path):
@@ -157,7 +157,11 @@ def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
     def summary(tum, nyu, sintel):
         cells = {"tum": ("delta1_err", tum), "nyu": ("delta1_err", nyu), "sintel": ("rel", sintel)}
         return {
-            name: {"uts": {metric: value}, "utss": {metric: 1.0}, "default_alignment": "uts"}
+            name: {
+                "scale": {metric: value},
+                "scale_shift": {metric: 1.0},
+                "default_alignment": "scale",
+            }
             for name, (metric, value) in cells.items()
         }
 
@@ -176,7 +180,7 @@ def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
     assert lines[2] == "| a | 0.100 | 0.200 | 0.300 | 1.67 |"
     assert lines[3].endswith("| 2.00 |") and lines[4].endswith("| 2.33 |")
     assert (tmp_path / "t.md").read_text().splitlines() == lines
-    assert compare.main([*args, "--alignment", "utss"]) == 0
+    assert compare.main([*args, "--alignment", "scale_shift"]) == 0
     assert all(line.endswith("| 2.00 |") for line in capsys.readouterr().out.splitlines()[2:])
 
 
@@ -203,7 +207,7 @@ def test_evaluate_model_api_matches_the_cli_and_restores_train_mode(world):
     assert model.training
     cli = json.loads((world["out"] / "summary.json").read_text())["synthetic"]
     assert result["num_samples"] == cli["num_samples"] == 2
-    for alignment in ("uts", "utss"):
+    for alignment in ("scale", "scale_shift"):
         assert result[alignment] == pytest.approx(cli[alignment], rel=1e-6)
     assert [r["id"] for r in result["rows"]] == world["truths"]["synthetic"]["ids"]
     assert (

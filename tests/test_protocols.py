@@ -6,8 +6,8 @@ import torch.nn.functional as F
 
 from gp2 import geometry
 from gp2.evaluation import PROTOCOLS, get_protocol, score_prediction
-from gp2.evaluation.evaluator import prepare_sample
-from gp2.evaluation.protocols import crop_sample, log_median_shift, valid_mask
+from gp2.evaluation.protocols import crop_border_sample, valid_mask
+from gp2.evaluation.scoring import log_median_shift, prepare_sample
 
 
 def _scene(seed=0, h=24, w=32, cap=10.0):
@@ -41,20 +41,20 @@ def test_table_has_the_paper_settings():
         get_protocol("ibims")
 
 
-def test_exact_scale_of_gt_scores_zero_under_uts():
+def test_exact_scale_of_gt_scores_zero_under_scale_alignment():
     depth = _scene()["target"]
     row = _score(torch.log(3.7 * depth), "log_depth")
-    assert row["uts_rel"] == pytest.approx(0, abs=1e-6)
-    assert row["uts_delta1_err"] == 0 and row["uts_rmse"] == pytest.approx(0, abs=1e-5)
+    assert row["scale_rel"] == pytest.approx(0, abs=1e-6)
+    assert row["scale_delta1_err"] == 0 and row["scale_rmse"] == pytest.approx(0, abs=1e-5)
 
 
-def test_exact_affine_disparity_scores_zero_under_utss_and_badly_under_uts():
+def test_exact_affine_disparity_scores_zero_under_scale_shift_and_badly_under_scale():
     depth = _scene()["target"]
     disparity = 2.0 / depth + 0.8  # a shift no scale can undo
     row = _score(disparity, "disparity")
-    assert row["utss_rel"] == pytest.approx(0, abs=1e-5)
-    assert row["utss_delta1_err"] == 0
-    assert row["uts_rel"] > 0.2 and row["uts_delta1_err"] > 0.2
+    assert row["scale_shift_rel"] == pytest.approx(0, abs=1e-5)
+    assert row["scale_shift_delta1_err"] == 0
+    assert row["scale_rel"] > 0.2 and row["scale_delta1_err"] > 0.2
 
 
 def test_spaces_describe_the_same_prediction():
@@ -65,8 +65,9 @@ def test_spaces_describe_the_same_prediction():
         _score(1 / depth, "disparity"),
         _score(-torch.log(depth), "log_disparity"),
     ]
+    assert rows[0]["scale_right_angle_err_deg"] is None  # no plane ids in this scene
     for key in rows[0]:
-        if key != "id":
+        if key != "id" and rows[0][key] is not None:
             assert all(r[key] == pytest.approx(rows[0][key], rel=1e-4, abs=1e-6) for r in rows), key
 
 
@@ -81,7 +82,7 @@ def test_cap_and_mask_define_the_scored_pixels():
 
 def test_border_crop_cuts_maps_and_moves_the_principal_point():
     sample = _scene(h=40, w=50)
-    cropped = crop_sample(sample, 8)
+    cropped = crop_border_sample(sample, 8)
     assert cropped["image"].shape == (3, 24, 34) and cropped["target"].shape == (1, 24, 34)
     assert torch.equal(cropped["target"], sample["target"][:, 8:-8, 8:-8])
     assert cropped["intrinsics"][0, 2] == 25 - 8 and sample["intrinsics"][0, 2] == 25
@@ -94,7 +95,10 @@ def test_low_resolution_log_depth_is_upsampled_bilinearly_in_log_space():
     up = F.interpolate(low[None], size=(24, 32), mode="bilinear", align_corners=False)
     assert _score(low, "log_depth") == _score(up[0], "log_depth")
     # Upsampling the same prediction in depth space is a different (arithmetic) mean.
-    assert _score(torch.exp(low), "depth")["utss_rel"] != _score(up[0], "log_depth")["utss_rel"]
+    assert (
+        _score(torch.exp(low), "depth")["scale_shift_rel"]
+        != _score(up[0], "log_depth")["scale_shift_rel"]
+    )
 
 
 @pytest.mark.parametrize(
@@ -114,9 +118,9 @@ def test_bad_predictions_name_the_sample(prediction, space, message):
 def test_point_metrics_under_synthetic_protocol():
     depth = _scene()["target"]
     row = _score(torch.log(2 * depth), "log_depth", protocol="synthetic")
-    assert row["uts_point_rmse"] == pytest.approx(0, abs=1e-4)
+    assert row["scale_point_rmse"] == pytest.approx(0, abs=1e-4)
     row = _score(torch.log(depth) + 0.1 * torch.randn(1, 24, 32), "log_depth", "synthetic")
-    assert row["uts_point_rmse"] > 0.01 and row["uts_point_rel"] > 0.01
+    assert row["scale_point_rmse"] > 0.01 and row["scale_point_rel"] > 0.01
 
 
 def test_log_median_shift_equals_geometry_align_log_median():
@@ -129,11 +133,11 @@ def test_log_median_shift_equals_geometry_align_log_median():
     assert torch.equal(got, geometry.align_log_median(log_pred, depth, valid))
 
 
-def test_affine_disparity_with_non_positive_far_pixels_is_scored_under_utss():
+def test_affine_disparity_with_non_positive_far_pixels_is_scored_under_scale_shift():
     disparity = 2.0 / _scene()["target"] - 0.3  # a negative shift: far pixels fall below 0
     assert (disparity <= 0).any() and (disparity > 0).float().mean() > 0.5
     row = _score(disparity, "disparity")
-    assert row["utss_rel"] == pytest.approx(0, abs=1e-5)
-    assert math.isfinite(row["uts_rel"]) and row["uts_rel"] > 0.05
+    assert row["scale_shift_rel"] == pytest.approx(0, abs=1e-5)
+    assert math.isfinite(row["scale_rel"]) and row["scale_rel"] > 0.05
     with pytest.raises(ValueError, match="s0.*> 0 at most pixels"):
         _score(-disparity, "disparity")

@@ -7,12 +7,12 @@ z-buffer with numpy only, so side-by-side pictures need no GL.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from gp2.fileio import write_bytes_atomic
 from gp2.geometry import unproject
 
 _PLY_PROPERTIES = (
@@ -73,10 +73,7 @@ def write_ply(
         ]
         body = ("\n".join(lines) + ("\n" if lines else "")).encode("ascii")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(head + body)
-    os.replace(tmp, path)
+    write_bytes_atomic(path, head + body)
     return path
 
 

@@ -1,11 +1,12 @@
 """The evaluation protocols of the official GP² code, one table for every benchmark.
 
-A protocol fixes what happens between a prediction and its numbers (reference_impls.md §0.4):
-1. crop ``border_crop`` pixels off every side of image, GT and mask, before anything else;
+A protocol fixes what happens between a prediction and its numbers (docs/design.md §6, §10):
+1. crop ``border_crop`` pixels off every side of every per-pixel map, before anything else;
 2. valid GT pixels: the dataset's mask and ``min_depth < d* < depth_cap`` (metres);
-3. align the prediction on exactly those pixels, both ways:
-   - ``uts`` (scale only): shift the log-depth by ``median(log d* - l)``, then ``exp``;
-   - ``utss`` (MiDaS): least-squares ``a*D + b ~ 1/d*`` in disparity, floor at ``1/cap``, invert;
+3. align the prediction on exactly those pixels, both ways (``gp2.evaluation.scoring``):
+   - ``Alignment.SCALE``: shift the log-depth by ``median(log d* - l)``, then ``exp``;
+   - ``Alignment.SCALE_SHIFT`` (MiDaS): least-squares ``a*D + b ~ 1/d*`` in disparity, floor at
+     ``1/cap``, invert;
 4. metrics on the same pixels; the protocol's ``headline`` metric is the one the paper reports.
 """
 
@@ -14,12 +15,12 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor
 
-from gp2.geometry import align_disparity_to_depth
+from gp2.structures import Sample
 
-ALIGNMENTS = ("uts", "utss")
+# The per-pixel maps of a sample that a border crop cuts (those present).
+PIXEL_MAPS = ("image", "target", "mask", "normals", "plane_id", "sky")
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,8 @@ class Protocol:
         min_depth: GT depths at or below this are invalid.
         points: also score camera-frame point clouds (needs the sample's ``intrinsics``).
         split: the split evaluated by default.
+        needs_root: the dataset is read from a folder; False for a procedural one, which is
+            rendered when no root is given.
     """
 
     name: str
@@ -43,6 +46,7 @@ class Protocol:
     min_depth: float = 1e-8
     points: bool = False
     split: str = "test"
+    needs_root: bool = True
 
 
 # The one table. Caps and headline metrics follow the official config (NYU/TUM -> delta1,
@@ -56,16 +60,8 @@ PROTOCOLS: dict[str, Protocol] = {
         Protocol("eth3d", depth_cap=72.0, headline="rel"),
         Protocol("ibims1", depth_cap=10.0, headline="rel"),
         Protocol("stanford2d3ds", depth_cap=20.0, headline="point_rmse", points=True),
-        Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True),
+        Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True, needs_root=False),
     )
-}
-
-# Which alignment a model's declared output space makes the default one to report.
-DEFAULT_ALIGNMENT = {
-    "log_depth": "uts",
-    "depth": "uts",
-    "disparity": "utss",
-    "log_disparity": "utss",
 }
 
 
@@ -97,13 +93,15 @@ def crop_border(x: Tensor, pixels: int) -> Tensor:
     return x[..., pixels:-pixels, pixels:-pixels]
 
 
-def crop_sample(sample: dict, pixels: int) -> dict:
-    """The sample with image, target and mask border-cropped and the principal point moved."""
+def crop_border_sample(sample: Sample, pixels: int) -> Sample:
+    """The sample with every per-pixel map (``PIXEL_MAPS``) border-cropped and the principal
+    point moved."""
     if pixels == 0:
         return sample
     cropped = dict(sample)
-    for key in ("image", "target", "mask"):
-        cropped[key] = crop_border(sample[key], pixels)
+    for key in PIXEL_MAPS:
+        if sample.get(key) is not None:
+            cropped[key] = crop_border(sample[key], pixels)
     if sample.get("intrinsics") is not None:
         intrinsics = sample["intrinsics"].clone()
         intrinsics[..., 0, 2] -= pixels
@@ -120,30 +118,3 @@ def valid_mask(depth_gt: Tensor, mask: Tensor, protocol: Protocol) -> Tensor:
         & (depth_gt > protocol.min_depth)
         & (depth_gt < protocol.depth_cap)
     )
-
-
-def log_median_shift(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
-    """``t = median(log d* - l)`` over valid pixels per image, ``[B]``: the value of
-    ``gp2.geometry.align_log_median`` (the lower median), by selection instead of a full sort
-    (a 640x480 sort costs more than the rest of the evaluation)."""
-    ok = valid & (depth_gt > 0)
-    residual = torch.log(torch.where(ok, depth_gt, 1.0)) - log_depth_pred
-    # Invalid pixels go to +inf, above every valid one: the k-th smallest is then the median.
-    flat = torch.where(ok, residual, float("inf")).flatten(1)
-    counts = ok.flatten(1).sum(dim=1).tolist()
-    shifts = [
-        row.kthvalue((n - 1) // 2 + 1).values if n else row.new_zeros(())
-        for row, n in zip(flat, counts)
-    ]
-    return torch.stack(shifts)
-
-
-def align_uts(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
-    """Scale-only alignment in log space: ``exp(l + median(log d* - l))``, ``[B,1,H,W]``."""
-    shift = log_median_shift(log_depth_pred, depth_gt, valid)
-    return torch.exp(log_depth_pred + shift.view(-1, 1, 1, 1))
-
-
-def align_utss(disparity_pred: Tensor, depth_gt: Tensor, valid: Tensor, depth_cap: float) -> Tensor:
-    """MiDaS alignment: least squares in disparity, floor at ``1/cap``, invert -> depth."""
-    return align_disparity_to_depth(disparity_pred, depth_gt, valid, depth_cap)

@@ -17,13 +17,23 @@ from torch import Tensor, nn
 from gp2.geometry import log_depth_to_depth, unproject
 
 
-def network_size(
+def network_input_size(
     height: int, width: int, short_side: int = 384, multiple: int = 32
 ) -> tuple[int, int]:
-    """``(h, w)`` the network sees: shorter side -> ``short_side``, both rounded to ``multiple``."""
+    """``(h, w)`` the network sees, the official GP² rounding (docs/design.md §5).
+
+    The shorter side becomes ``short_side``, the other ``short_side / short * long``; then each
+    side is ``round(x / multiple) * multiple`` with Python's ``round`` (half to even, as the
+    official code: 112x154 -> 384x512) and at least one ``multiple``. Squares become
+    ``short_side`` x ``short_side`` (for a ``short_side`` that is a multiple of ``multiple``).
+    """
     scale = short_side / min(height, width)
     h, w = (max(multiple, round(s * scale / multiple) * multiple) for s in (height, width))
     return h, w
+
+
+# The name this function had before the evaluator's copy was folded into it.
+network_size = network_input_size
 
 
 def predict(
@@ -41,7 +51,7 @@ def predict(
         image_rgb: RGB, uint8 in [0,255] or float in [0,1]; numpy ``[H,W,3]`` or a tensor
             ``[3,H,W]`` / ``[B,3,H,W]``.
         intrinsics: ``[3,3]`` (or ``[B,3,3]``) in pixels of *this* image; adds ``points``.
-        short_side, multiple: the network resolution (see :func:`network_size`).
+        short_side, multiple: the network resolution (see :func:`network_input_size`).
 
     Returns:
         ``log_depth`` and ``depth`` (up to one unknown scale per image), float32 on CPU, ``[H,W]``
@@ -53,7 +63,7 @@ def predict(
     image, batched = _as_batch(image_rgb)
     device = next(model.parameters()).device
     height, width = image.shape[-2:]
-    size = network_size(height, width, short_side, multiple)
+    size = network_input_size(height, width, short_side, multiple)
     was_training = model.training
     model.eval()
     try:

@@ -13,6 +13,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from gp2.fileio import atomic_path
 from gp2.models.zoo import build_model
 
 # Wrappers whose prefixes can leak into a state dict (DDP, torch.compile).
@@ -34,8 +35,8 @@ def save_model(path: str | os.PathLike, model: nn.Module, **extra: Any) -> Path:
     """Write ``model`` (config + weights) and ``extra`` entries atomically to ``path``.
 
     Args:
-        path: destination file; its folder is created. Written to a temporary file beside it,
-            then ``os.replace``-d, so a killed job never leaves a truncated checkpoint.
+        path: destination file; its folder is created. Written through
+            :func:`gp2.fileio.atomic_path`, so a killed job never leaves a truncated checkpoint.
         model: a model from :func:`gp2.models.build_model` (wrappers are unwrapped).
         **extra: more top-level entries (e.g. ``step``); ``model_config``/``model`` are reserved.
     """
@@ -49,14 +50,9 @@ def save_model(path: str | os.PathLike, model: nn.Module, **extra: Any) -> Path:
     if reserved:
         raise ValueError(f"extra keys {sorted(reserved)} are reserved for the model itself")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"model_config": dict(config), "model": model.state_dict(), **extra}
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -86,6 +82,31 @@ def load_model(path: str | os.PathLike, map_location: str | torch.device = "cpu"
         raise ValueError(f"checkpoint {path} does not fit model {name!r} {config}: {problems}")
     model.load_state_dict(state)
     return model.eval()
+
+
+def load_eval_model(
+    checkpoint: str | Path | None = None,
+    model_name: str | None = None,
+    weights: str | Path | None = None,
+    device: str = "cpu",
+) -> nn.Module:
+    """A model in eval mode on ``device`` from a gp2 ``checkpoint``, or ``model_name`` +
+    ``weights`` (a gp2 checkpoint or a bare state dict of that model), as scripts/eval.py and
+    scripts/visualize.py take them."""
+    if checkpoint is not None:
+        return load_model(checkpoint).to(device).eval()
+    if model_name is None or weights is None:
+        raise ValueError("give a checkpoint, or a model name with its weights")
+    if not Path(weights).is_file():
+        raise FileNotFoundError(f"weights {weights} do not exist")
+    model = build_model(model_name)
+    loaded = torch.load(weights, map_location="cpu", weights_only=True)
+    state = loaded["model"] if isinstance(loaded, dict) and "model" in loaded else loaded
+    problems = describe_mismatch(model.state_dict(), state)
+    if problems:
+        raise ValueError(f"weights {weights} do not fit model {model_name!r}: {problems}")
+    model.load_state_dict(state)
+    return model.to(device).eval()
 
 
 def _strip_wrapper_prefixes(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -1,0 +1,155 @@
+"""Where predictions come from: a model run at network resolution, or files of any method; and
+prediction files on disk (docs/design.md §6).
+
+A :class:`Predictor` maps a list of (border-cropped) samples to one map per sample, at any
+resolution, in the space the caller declares, framing its :class:`~gp2.evaluation.scoring.Frame`.
+Files live at ``DIR/<dataset>/<id>.{npy,pfm,png}``; :class:`PredictionWriter` writes the maps
+the evaluator scored (float32 ``.npy`` at the cropped GT size), so that :func:`file_predictor`
+reproduces a run exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from gp2.data.io import SampleReadError, read_pfm, read_png_uint16
+from gp2.evaluation.scoring import Frame
+from gp2.fileio import atomic_path
+from gp2.models.inference import network_input_size
+from gp2.structures import Sample
+
+PREDICTION_SUFFIXES = (".npy", ".pfm", ".png")
+PredictFn = Callable[[list[Sample]], list[Tensor]]
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """``predict(samples) -> [map [h,w] or [1,h,w] per sample]``, each framing ``frame``."""
+
+    predict: PredictFn
+    frame: Frame = Frame.SAMPLE
+
+    def __call__(self, samples: list[Sample]) -> list[Tensor]:
+        return self.predict(samples)
+
+
+def as_predictor(predictor: Predictor | PredictFn) -> Predictor:
+    """``predictor`` itself, or a plain function taken to frame the samples it is given."""
+    return predictor if isinstance(predictor, Predictor) else Predictor(predictor)
+
+
+# --- a model -------------------------------------------------------------------------------------
+
+
+def resize_image(image: Tensor, size: tuple[int, int]) -> Tensor:
+    """RGB ``[3,H,W]`` in [0,1] -> ``[3,h,w]`` with cv2 bilinear, as the official eval."""
+    if tuple(image.shape[-2:]) == tuple(size):
+        return image
+    array = image.permute(1, 2, 0).cpu().numpy()
+    resized = cv2.resize(array, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+    return torch.from_numpy(np.ascontiguousarray(resized)).permute(2, 0, 1)
+
+
+def model_predictor(
+    model: torch.nn.Module, device: str = "cpu", short_side: int = 384
+) -> Predictor:
+    """Run ``model`` (``forward(image [B,3,h,w]) -> [B,1,h,w]`` in its ``output_space``) on each
+    sample's image resized to :func:`~gp2.models.inference.network_input_size` (cv2 bilinear);
+    the outputs stay at network resolution (the scoring upsamples them). Samples of one size
+    share a forward."""
+
+    def predict(samples: list[Sample]) -> list[Tensor]:
+        sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
+        images = [resize_image(s["image"], size) for s, size in zip(samples, sizes)]
+        groups = [images] if len(set(sizes)) == 1 else [[image] for image in images]
+        outputs: list[Tensor] = []
+        with torch.inference_mode():
+            for group in groups:
+                batch = torch.stack(group).to(device=device, dtype=torch.float32)
+                outputs.extend(model(batch).float())
+        return outputs
+
+    return Predictor(predict, Frame.SAMPLE)
+
+
+# --- files ---------------------------------------------------------------------------------------
+
+
+def read_prediction_file(path: Path) -> Tensor:
+    """One saved prediction map as float32 ``[H,W]``: ``.npy``, ``.pfm`` or 16-bit ``.png``."""
+    if path.suffix == ".npy":
+        array = np.load(path, allow_pickle=False)
+    elif path.suffix == ".pfm":
+        array = read_pfm(path)
+    elif path.suffix == ".png":
+        array = read_png_uint16(path)
+    else:
+        raise ValueError(f"{path}: unsupported prediction format; use {PREDICTION_SUFFIXES}")
+    return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
+
+
+def find_prediction_file(directory: Path, dataset: str, sample_id: str) -> Path:
+    """``directory/<dataset>/<id>`` with the first suffix found; an error naming the sample."""
+    base = Path(directory) / dataset / sample_id
+    for suffix in PREDICTION_SUFFIXES:
+        if base.with_name(base.name + suffix).is_file():
+            return base.with_name(base.name + suffix)
+    raise FileNotFoundError(
+        f"sample {dataset}/{sample_id}: no prediction file {base}"
+        f"{{{','.join(PREDICTION_SUFFIXES)}}}; every sample of the split needs one"
+    )
+
+
+def write_prediction_file(path: str | Path, values: Tensor) -> Path:
+    """A prediction map ``[H,W]`` as float32 ``.npy``, atomically."""
+    path = Path(path)
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        np.save(handle, values.detach().cpu().numpy().astype(np.float32))
+    return path
+
+
+def file_predictor(directory: str | Path, dataset: str) -> Predictor:
+    """Read ``directory/<dataset>/<id>.{npy,pfm,png}`` for each sample. Saved maps frame the
+    dataset's image as served (``Frame.SERVED``: uncropped), at any resolution; a map with the
+    cropped GT size is taken as it is (what :class:`PredictionWriter` writes)."""
+
+    def predict(samples: list[Sample]) -> list[Tensor]:
+        out = []
+        for sample in samples:
+            path = find_prediction_file(Path(directory), dataset, sample["id"])
+            try:
+                values = read_prediction_file(path)
+            except (OSError, ValueError, SampleReadError) as err:
+                raise ValueError(
+                    f"sample {dataset}/{sample['id']}: cannot read {path}: {err}"
+                ) from err
+            out.append(values.squeeze())
+        return out
+
+    return Predictor(predict, Frame.SERVED)
+
+
+class PredictionWriter:
+    """Saves each scored prediction (``[1,1,H,W]`` at the cropped GT size, as the evaluator
+    scored it) to ``directory/<dataset>/<id>.npy``; a consumer of the evaluation loop."""
+
+    def __init__(self, directory: str | Path, dataset: str) -> None:
+        self.folder = Path(directory) / dataset
+        self.num_written = 0
+
+    def reset(self) -> None:
+        self.num_written = 0
+
+    def process(self, sample: Sample, prediction: Tensor) -> None:
+        write_prediction_file(self.folder / f"{sample['id']}.npy", prediction[0, 0])
+        self.num_written += 1
+
+    def evaluate(self) -> dict[str, int]:
+        return {"num_saved": self.num_written}

@@ -1,0 +1,369 @@
+"""One prediction of one sample -> one row of numbers: pure functions (docs/design.md §6).
+
+The path, in order, each step once:
+
+1. :func:`prepare_sample`: check the GT is depth and crop the protocol's border;
+2. :func:`frame_prediction`: check the prediction (space, shape, aspect, values) and resize it
+   bilinearly, in its own space, to the GT (log space for a log-depth model, as the official
+   GP² code);
+3. :func:`align_framed`: align it both ways on the protocol's valid pixels
+   (``Alignment.SCALE``: median scale in log depth; ``Alignment.SCALE_SHIFT``: least-squares
+   scale and shift in disparity), giving a :class:`ScoredSample`;
+4. :func:`score_aligned`: depth (and point) metrics per alignment, then the row hooks: the
+   built-in geometry metrics (``disparity_shift_err``, ``scale_right_angle_err_deg``) and any
+   the caller adds. A hook maps a :class:`ScoredSample` to more columns of the row, so that an
+   experiment adds e.g. planarity without a loop of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from gp2.evaluation.metrics import POINT_METRICS, depth_metrics, disparity_shift_error
+from gp2.evaluation.planarity import planarity_error, right_angle_error
+from gp2.evaluation.protocols import Protocol, crop_border, crop_border_sample, valid_mask
+from gp2.geometry import (
+    align_disparity_to_depth,
+    depth_to_disparity,
+    depth_to_log_depth,
+    log_depth_to_disparity,
+    num_valid,
+    unproject,
+)
+from gp2.registry import METRICS
+from gp2.structures import Alignment, PredictionSpace, Sample, TargetKind
+
+PREDICTION_SPACES = tuple(space.value for space in PredictionSpace)
+ALIGNMENTS = tuple(Alignment)
+# Which alignment a model's declared output space makes the default one to report.
+DEFAULT_ALIGNMENT = {
+    PredictionSpace.LOG_DEPTH: Alignment.SCALE,
+    PredictionSpace.DEPTH: Alignment.SCALE,
+    PredictionSpace.DISPARITY: Alignment.SCALE_SHIFT,
+    PredictionSpace.LOG_DISPARITY: Alignment.SCALE_SHIFT,
+}
+# A prediction whose aspect ratio differs more than this (plus what rounding its sides to a
+# multiple of 32 can do) from the GT's is the wrong image, or transposed.
+ASPECT_TOLERANCE = 0.1
+
+
+class Frame(str, Enum):
+    """What view a prediction map frames (at any resolution)."""
+
+    SAMPLE = "sample"  # the border-cropped sample the predictor was given (a model's output)
+    SERVED = "served"  # the dataset's image as served, before the border crop (saved files)
+
+
+@dataclass(frozen=True)
+class ScoredSample:
+    """One sample with its prediction aligned both ways, what a :data:`RowHook` sees.
+
+    All maps ``[1,1,H,W]`` on the prediction's device, at the (border-cropped) GT resolution;
+    depths in the GT's unit (metres). ``disparity`` is the prediction's own disparity (before
+    any alignment; for a ``disparity`` prediction, its values as given).
+    """
+
+    sample: Sample
+    protocol: Protocol
+    valid: Tensor
+    aligned: dict[Alignment, Tensor]
+    depth_gt: Tensor
+    disparity: Tensor
+
+
+# A row hook returns more columns for the row of one sample: the same keys for every sample,
+# None where a value cannot be computed (a CSV needs one header).
+RowHook = Callable[[ScoredSample], dict[str, float | None]]
+
+
+# --- 1. the sample -------------------------------------------------------------------------------
+
+
+def prepare_sample(sample: Sample, protocol: Protocol) -> Sample:
+    """Check the GT is depth, crop the border, and remember the uncropped frame
+    (``uncropped_size``, ``border_crop``)."""
+    if sample.get("target_kind", TargetKind.DEPTH) != TargetKind.DEPTH:
+        raise ValueError(
+            f"sample {sample.get('id')}: evaluation needs depth GT, the dataset serves "
+            f"{sample.get('target_kind')} (build it with supervision='metric')"
+        )
+    cropped = dict(crop_border_sample(sample, protocol.border_crop))  # never the caller's dict
+    cropped["uncropped_size"] = tuple(sample["target"].shape[-2:])
+    cropped["border_crop"] = protocol.border_crop
+    return cropped
+
+
+# --- 2. the prediction, checked and at the GT's resolution ---------------------------------------
+
+
+def resize_prediction(values: Tensor, size: tuple[int, int]) -> Tensor:
+    """``[h,w]``/``[1,h,w]``/``[1,1,h,w]`` -> ``[1,1,H,W]``, bilinear (align_corners=False)."""
+    values = values.reshape(1, 1, *values.shape[-2:]).float()
+    if tuple(values.shape[-2:]) == tuple(size):
+        return values
+    return F.interpolate(values, size=size, mode="bilinear", align_corners=False)
+
+
+def check_prediction(
+    values: Tensor, space: PredictionSpace | str, frame_size: tuple[int, int], sample_id: str
+) -> None:
+    """Raise ``ValueError`` naming the sample when a prediction cannot be in ``space`` or does not
+    have the aspect ratio of the view it frames (``frame_size``)."""
+    space = PredictionSpace(space)
+    squeezed = values.squeeze()
+    if squeezed.ndim != 2:
+        raise ValueError(
+            f"sample {sample_id}: prediction must be one map [H,W], got {tuple(values.shape)}"
+        )
+    height, width = squeezed.shape
+    aspect, gt_aspect = width / height, frame_size[1] / frame_size[0]
+    if abs(aspect / gt_aspect - 1.0) > ASPECT_TOLERANCE + 16 / min(height, width):
+        raise ValueError(
+            f"sample {sample_id}: prediction is {height}x{width} but the GT is "
+            f"{frame_size[0]}x{frame_size[1]} (aspect {aspect:.3f} vs {gt_aspect:.3f}): "
+            "wrong file, or transposed?"
+        )
+    if not bool(torch.isfinite(squeezed).all()):
+        raise ValueError(f"sample {sample_id}: prediction holds NaN or inf values")
+    positive = float((squeezed > 0).float().mean())
+    # Depth must be positive everywhere; an affine-invariant disparity (MiDaS, DPT) may dip to
+    # <= 0 where it is far, but a map mostly <= 0 is log values or the wrong sign.
+    depth_bad = space is PredictionSpace.DEPTH and positive < 1.0
+    if depth_bad or (space is PredictionSpace.DISPARITY and positive < 0.5):
+        where = "everywhere" if space is PredictionSpace.DEPTH else "at most pixels"
+        raise ValueError(
+            f"sample {sample_id}: a {space} prediction must be > 0 {where}, but "
+            f"{100 * positive:.1f} % are (minimum {float(squeezed.min()):.4g}). Log values? "
+            f"Pass the right --space (one of {', '.join(PREDICTION_SPACES)})."
+        )
+
+
+def frame_prediction(
+    values: Tensor,
+    space: PredictionSpace | str,
+    sample: Sample,
+    frame: Frame = Frame.SAMPLE,
+    device: str | torch.device | None = None,
+) -> Tensor:
+    """A prediction (any resolution, in ``space``, framing ``frame``) checked once and brought to
+    the (border-cropped) GT: ``[1,1,H,W]`` float32 on ``device`` (default: where it is).
+
+    A ``Frame.SERVED`` map is resized to the uncropped size and cropped like the GT, unless it
+    already has the cropped GT size (what the evaluator saves); the final resize runs on
+    ``device``, as the scoring does.
+    """
+    gt_size = tuple(sample["target"].shape[-2:])
+    crop = sample.get("border_crop", 0)
+    served = frame is Frame.SERVED and crop > 0 and tuple(values.shape[-2:]) != gt_size
+    frame_size = sample["uncropped_size"] if served else gt_size
+    check_prediction(values, space, frame_size, sample["id"])
+    if served:
+        values = crop_border(resize_prediction(values, frame_size), crop)
+    if device is not None:
+        values = values.to(device)
+    return resize_prediction(values, gt_size)
+
+
+# --- 3. alignment --------------------------------------------------------------------------------
+
+
+def log_depth_and_disparity(values: Tensor, space: PredictionSpace | str) -> tuple[Tensor, Tensor]:
+    """The log-depth (for ``SCALE``) and disparity (for ``SCALE_SHIFT``) a prediction in
+    ``space`` stands for (a ``disparity`` map needs some positive values, as
+    :func:`check_prediction` ensures)."""
+    space = PredictionSpace(space)
+    if space is PredictionSpace.LOG_DEPTH:
+        return values, log_depth_to_disparity(values)
+    if space is PredictionSpace.LOG_DISPARITY:
+        return -values, log_depth_to_disparity(-values)
+    if space is PredictionSpace.DEPTH:
+        # eps=0: check_prediction guarantees depth > 0 everywhere, so nothing is masked.
+        return depth_to_log_depth(values, eps=0.0), depth_to_disparity(values, eps=0.0)
+    # Disparity: the scale alignment needs a log (log depth = -log disparity); pixels at <= 0
+    # count as the farthest positive disparity of the map (SCALE_SHIFT, the default alignment
+    # for disparity, uses the values as they are).
+    floor = values[values > 0].min()
+    return -torch.log(values.clamp(min=float(floor))), values
+
+
+def log_median_shift(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
+    """``t = median(log d* - l)`` over valid pixels per image, ``[B]``: the value of
+    ``gp2.geometry.align_log_median`` (the lower median), by selection instead of a full sort
+    (a 640x480 sort costs more than the rest of the evaluation)."""
+    ok = valid & (depth_gt > 0)
+    residual = torch.log(torch.where(ok, depth_gt, 1.0)) - log_depth_pred
+    # Invalid pixels go to +inf, above every valid one: the k-th smallest is then the median.
+    flat = torch.where(ok, residual, float("inf")).flatten(1)
+    counts = ok.flatten(1).sum(dim=1).tolist()
+    shifts = [
+        row.kthvalue((n - 1) // 2 + 1).values if n else row.new_zeros(())
+        for row, n in zip(flat, counts)
+    ]
+    return torch.stack(shifts)
+
+
+def align_scale(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
+    """Scale-only alignment in log space: ``exp(l + median(log d* - l))``, ``[B,1,H,W]``."""
+    shift = log_median_shift(log_depth_pred, depth_gt, valid)
+    return torch.exp(log_depth_pred + shift.view(-1, 1, 1, 1))
+
+
+def align_scale_shift(
+    disparity_pred: Tensor, depth_gt: Tensor, valid: Tensor, depth_cap: float
+) -> Tensor:
+    """MiDaS alignment: least squares in disparity, floor at ``1/cap``, invert -> depth."""
+    return align_disparity_to_depth(disparity_pred, depth_gt, valid, depth_cap)
+
+
+def align_framed(
+    values: Tensor, space: PredictionSpace | str, sample: Sample, protocol: Protocol
+) -> ScoredSample:
+    """Both alignments of a framed prediction (``[1,1,H,W]`` from :func:`frame_prediction`) to
+    its sample's GT, on the prediction's device."""
+    device = values.device
+    depth_gt = sample["target"][None].float().to(device)
+    valid = valid_mask(depth_gt, sample["mask"][None].to(device), protocol)
+    log_depth, disparity = log_depth_and_disparity(values, space)
+    aligned = {
+        Alignment.SCALE: align_scale(log_depth, depth_gt, valid),
+        Alignment.SCALE_SHIFT: align_scale_shift(disparity, depth_gt, valid, protocol.depth_cap),
+    }
+    return ScoredSample(sample, protocol, valid, aligned, depth_gt, disparity)
+
+
+def align_prediction(
+    prediction: Tensor,
+    space: PredictionSpace | str,
+    sample: Sample,
+    protocol: Protocol,
+    frame: Frame = Frame.SAMPLE,
+) -> tuple[dict[Alignment, Tensor], Tensor, Tensor]:
+    """Both alignments of one prediction (any resolution, in ``space``, framing ``frame``) to
+    its (border-cropped) sample's GT: ``({Alignment.SCALE: depth, Alignment.SCALE_SHIFT:
+    depth}, depth_gt, valid)``, all ``[1,1,H,W]`` on the prediction's device."""
+    scored = align_framed(
+        frame_prediction(prediction, space, sample, frame), space, sample, protocol
+    )
+    return scored.aligned, scored.depth_gt, scored.valid
+
+
+# --- 4. the row ----------------------------------------------------------------------------------
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def disparity_shift_row(scored: ScoredSample) -> dict[str, float | None]:
+    """``disparity_shift_err`` (:func:`gp2.evaluation.metrics.disparity_shift_error`) of the
+    prediction's own disparity against the true one, on the valid pixels."""
+    disparity_gt = depth_to_disparity(scored.depth_gt, scored.valid)
+    value = disparity_shift_error(scored.disparity, disparity_gt, scored.valid)[0]
+    return {"disparity_shift_err": _finite_or_none(float(value))}
+
+
+def right_angle_row(scored: ScoredSample) -> dict[str, float | None]:
+    """``scale_right_angle_err_deg`` (:func:`gp2.evaluation.planarity.right_angle_error`) of the
+    scale-aligned prediction; None without ``plane_id`` / ``normals`` / ``intrinsics``, or with
+    fewer than two perpendicular true planes."""
+    sample = scored.sample
+    needed = (sample.get(key) for key in ("plane_id", "normals", "intrinsics"))
+    if any(value is None for value in needed):
+        return {"scale_right_angle_err_deg": None}
+    device = scored.valid.device
+    value = right_angle_error(
+        scored.aligned[Alignment.SCALE][0, 0],
+        sample["intrinsics"].to(device),
+        sample["plane_id"][0].to(device),
+        scored.valid[0, 0],
+        sample["normals"].to(device),
+    )
+    return {"scale_right_angle_err_deg": _finite_or_none(value)}
+
+
+def planarity_row(scored: ScoredSample) -> dict[str, float | None]:
+    """Opt-in hook: ``scale_planarity`` and ``scale_normal_err_deg``
+    (:func:`gp2.evaluation.planarity.planarity_error`) of the scale-aligned prediction; None
+    without ``plane_id`` / ``intrinsics``."""
+    sample = scored.sample
+    if sample.get("plane_id") is None or sample.get("intrinsics") is None:
+        return {"scale_planarity": None, "scale_normal_err_deg": None}
+    device = scored.valid.device
+    normals = sample.get("normals")
+    planes = planarity_error(
+        scored.aligned[Alignment.SCALE][0, 0],
+        sample["intrinsics"].to(device),
+        sample["plane_id"][0].to(device),
+        scored.valid[0, 0],
+        None if normals is None else normals.to(device),
+    )
+    return {f"{Alignment.SCALE.value}_{key}": value for key, value in planes.items()}
+
+
+# Computed for every sample (None where the sample lacks what a metric needs).
+BUILTIN_ROW_HOOKS: tuple[RowHook, ...] = (disparity_shift_row, right_angle_row)
+
+
+def _point_values(
+    alignment: Alignment, depth_pred: Tensor, scored: ScoredSample
+) -> dict[str, Tensor]:
+    intrinsics = scored.sample.get("intrinsics")
+    if intrinsics is None:
+        raise ValueError(
+            f"sample {scored.sample['id']}: protocol scores point clouds but the sample has no "
+            "intrinsics"
+        )
+    depth_gt, valid = scored.depth_gt, scored.valid
+    k = intrinsics.to(depth_gt.device, torch.float32)[None]
+    points_pred = unproject(torch.where(valid, depth_pred, 0.0), k)
+    points_gt = unproject(torch.where(valid, depth_gt, 0.0), k)
+    return {
+        f"{alignment.value}_{name}": METRICS.get(name)(points_pred, points_gt, valid)[0]
+        for name in POINT_METRICS
+    }
+
+
+def score_aligned(scored: ScoredSample, row_hooks: Sequence[RowHook] = ()) -> dict[str, Any]:
+    """One CSV row: ``id``, ``num_valid``, ``<alignment>_<metric>`` for both alignments, then
+    the columns of the built-in row hooks and of ``row_hooks`` (a repeated column is an
+    error)."""
+    values: dict[str, Tensor] = {}
+    for alignment, depth_pred in scored.aligned.items():
+        for name, value in depth_metrics(depth_pred, scored.depth_gt, scored.valid).items():
+            values[f"{alignment.value}_{name}"] = value[0]
+        if scored.protocol.points:
+            values.update(_point_values(alignment, depth_pred, scored))
+    # One device-to-host copy for the whole row (a GPU sync per metric would cost more).
+    stacked = [num_valid(scored.valid)[0], *values.values()]
+    numbers = torch.stack([v.to(torch.float64) for v in stacked]).tolist()
+    row: dict[str, Any] = {"id": scored.sample["id"], "num_valid": int(numbers[0])}
+    row.update(zip(values, numbers[1:]))
+    for hook in (*BUILTIN_ROW_HOOKS, *row_hooks):
+        columns = hook(scored)
+        repeated = set(columns) & set(row)
+        if repeated:
+            raise ValueError(f"row hook {hook!r} returns columns the row has: {sorted(repeated)}")
+        row.update(columns)
+    return row
+
+
+def score_prediction(
+    prediction: Tensor,
+    space: PredictionSpace | str,
+    sample: Sample,
+    protocol: Protocol,
+    row_hooks: Sequence[RowHook] = (),
+    frame: Frame = Frame.SAMPLE,
+) -> dict[str, Any]:
+    """The row of one prediction (any resolution, in ``space``, framing ``frame``) of one
+    prepared sample: :func:`frame_prediction`, :func:`align_framed`, :func:`score_aligned`."""
+    values = frame_prediction(prediction, space, sample, frame)
+    return score_aligned(align_framed(values, space, sample, protocol), row_hooks)
