@@ -7,7 +7,8 @@ Times, side by side on the same machine and image: (a) the forward pass alone at
 resolution (shorter side 384, multiple of 32); (b) the rest of the evaluation path at full GT
 resolution: cv2 resize of the input, bilinear upsampling of the log-depth to the GT size,
 validity mask, both alignments, all depth metrics and the built-in row metrics (plus point
-metrics with ``--protocol synthetic``). Prints medians in ms and the ratio (b)/(a); the target is < 10 %.
+metrics with ``--protocol synthetic``). Prints medians in ms and the ratio (b)/(a); the target
+is < 10 %.
 """
 
 from __future__ import annotations

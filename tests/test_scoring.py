@@ -1,0 +1,233 @@
+"""The evaluation's roles: inference size, framing predictions once, row hooks, the
+reset/process/evaluate evaluator, prediction files, and where datasets come from."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from gp2 import models
+from gp2.data import build_dataset
+from gp2.data.evalsets import open_eval_dataset
+from gp2.evaluation import (
+    DatasetEvaluator,
+    PredictionWriter,
+    evaluate_model,
+    evaluate_predictions,
+    file_predictor,
+    get_protocol,
+    model_predictor,
+    planarity_row,
+    score_prediction,
+    scoring,
+)
+from gp2.evaluation.planarity import planarity_error
+from gp2.evaluation.scoring import Frame, align_prediction, frame_prediction, prepare_sample
+from gp2.fileio import orphaned_temp_files
+from gp2.models.inference import network_input_size
+from gp2.structures import Alignment
+
+SYNTHETIC = {"num": 3, "size": (48, 64), "seed": 0, "kinds": ["indoor"], "preset": "simple"}
+
+
+def _scene(seed=0, h=40, w=50):
+    g = torch.Generator().manual_seed(seed)
+    depth = 0.5 + 6 * torch.rand(1, h, w, generator=g)
+    return {
+        "image": torch.rand(3, h, w, generator=g),
+        "target": depth,
+        "mask": torch.rand(1, h, w, generator=g) > 0.1,
+        "intrinsics": torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]),
+        "target_kind": "depth",
+        "id": f"s{seed}",
+    }
+
+
+# --- inference size ------------------------------------------------------------------------------
+
+
+def test_network_input_size_uses_the_official_rounding():
+    assert network_input_size(112, 154) == (384, 512)  # 154 * 384/112 / 32 = 16.5 -> 16 (even)
+    assert network_input_size(154, 112) == (512, 384)
+    assert network_input_size(48, 70) == (384, 576)  # 17.5 -> 18 (even)
+    assert network_input_size(480, 640) == (384, 512)
+    assert network_input_size(100, 100, short_side=64) == (64, 64)
+    assert network_input_size(10, 2000, short_side=8, multiple=32) == (32, 1600)
+    assert models.network_size is network_input_size  # predict() and the evaluator share it
+
+
+class _Recorder(nn.Module):
+    output_space = "log_depth"
+
+    def __init__(self):
+        super().__init__()
+        self.sizes = []
+
+    def forward(self, x):
+        self.sizes.append(tuple(x.shape[-2:]))
+        return torch.zeros(x.shape[0], 1, *x.shape[-2:])
+
+
+def test_model_predictor_runs_the_network_at_network_input_size():
+    model = _Recorder()
+    sample = {**_scene(h=112, w=154)}
+    outputs = model_predictor(model, "cpu", 384)([sample])
+    assert model.sizes == [(384, 512)] and outputs[0].shape == (1, 384, 512)
+
+
+# --- one sample ----------------------------------------------------------------------------------
+
+
+def test_check_runs_once_per_prediction_also_for_served_frame_files(tmp_path, monkeypatch):
+    calls = []
+    check = scoring.check_prediction
+    monkeypatch.setattr(scoring, "check_prediction", lambda *a: calls.append(a[2]) or check(*a))
+    samples = [_scene(0), _scene(1)]
+    (tmp_path / "nyu").mkdir()
+    for s in samples:  # saved at half the served resolution, framing the uncropped image
+        depth = torch.nn.functional.interpolate(s["target"][None], size=(20, 25))[0, 0]
+        np.save(tmp_path / "nyu" / f"{s['id']}.npy", depth.numpy())
+    summary = evaluate_predictions(
+        samples, file_predictor(tmp_path, "nyu"), "depth", "nyu", progress=False, return_rows=True
+    )
+    assert calls == [(40, 50), (40, 50)]  # once each, against the served (uncropped) frame
+    assert [r["num_valid"] for r in summary["rows"]] == [
+        int(((s["mask"] & (s["target"] < 10))[:, 8:-8, 8:-8]).sum()) for s in samples
+    ]
+
+
+def test_served_frame_map_is_resized_uncropped_then_cropped():
+    protocol = get_protocol("nyu")
+    sample = prepare_sample(_scene(), protocol)
+    low = torch.rand(20, 25) + 1.0
+    framed = frame_prediction(low, "depth", sample, Frame.SERVED)
+    full = torch.nn.functional.interpolate(low[None, None], size=(40, 50), mode="bilinear")
+    assert torch.equal(framed, full[..., 8:-8, 8:-8])
+    # The same map taken as framing the cropped sample is another prediction.
+    assert not torch.equal(frame_prediction(low, "depth", sample, Frame.SAMPLE), framed)
+    # A map at the cropped GT size is used as it is, whatever the frame.
+    exact = torch.rand(24, 34) + 1.0
+    assert torch.equal(frame_prediction(exact, "depth", sample, Frame.SERVED)[0, 0], exact)
+
+
+def test_row_holds_the_shift_error_of_an_affine_disparity():
+    sample = prepare_sample(_scene(), get_protocol("tum"))
+    row = score_prediction(
+        3.0 * (1 / sample["target"] + 0.2), "disparity", sample, get_protocol("tum")
+    )
+    valid = sample["mask"] & (sample["target"] < 10)
+    disparity = (1 / sample["target"])[valid].double().sort().values
+    median = float(disparity[(len(disparity) - 1) // 2])
+    assert row["disparity_shift_err"] == pytest.approx(0.2 / median, rel=1e-5)
+    assert row["scale_shift_rel"] == pytest.approx(0, abs=1e-5)
+    assert row["scale_right_angle_err_deg"] is None  # no plane ids
+
+
+# --- the evaluator -------------------------------------------------------------------------------
+
+
+def test_row_hooks_add_columns_and_their_means_reach_the_summary():
+    dataset = [_scene(0), _scene(1), _scene(2)]
+
+    def hook(scored):
+        return {"valid_share": float(scored.valid.float().mean()), "maybe": None}
+
+    exact = lambda samples: [torch.log(2 * s["target"]) for s in samples]  # noqa: E731
+    summary = evaluate_predictions(
+        dataset, exact, "log_depth", "tum", progress=False, return_rows=True, row_hooks=[hook]
+    )
+    shares = [r["valid_share"] for r in summary["rows"]]
+    assert summary["extra"]["valid_share"] == pytest.approx(sum(shares) / 3, rel=1e-12)
+    assert (
+        summary["extra"]["maybe"] is None and summary["extra"]["scale_right_angle_err_deg"] is None
+    )
+    assert summary["extra"]["disparity_shift_err"] == pytest.approx(0, abs=1e-6)
+    assert summary["scale"]["rel"] == pytest.approx(0, abs=1e-6)
+    with pytest.raises(ValueError, match="scale_rel"):
+        evaluate_predictions(
+            dataset,
+            exact,
+            "log_depth",
+            "tum",
+            progress=False,
+            row_hooks=[lambda s: {"scale_rel": 0}],
+        )
+
+
+def test_dataset_evaluator_reset_process_evaluate():
+    protocol = get_protocol("tum")
+    evaluator = DatasetEvaluator(protocol, "log_depth")
+    sample = prepare_sample(_scene(), protocol)
+    framed = frame_prediction(torch.log(sample["target"]), "log_depth", sample)
+    evaluator.process(sample, framed)
+    evaluator.process(sample, framed)
+    summary = evaluator.evaluate()
+    assert summary["num_samples"] == 2 and summary["default_alignment"] == Alignment.SCALE
+    assert set(summary) >= {"scale", "scale_shift", "extra"}
+    evaluator.reset()
+    assert evaluator.evaluate()["num_samples"] == 0
+
+
+def test_evaluate_model_with_a_planarity_hook_matches_the_per_sample_path():
+    torch.manual_seed(0)
+    model = models.build_model("tiny_lrn")
+    dataset = build_dataset("synthetic", None, "test", **SYNTHETIC)
+    result = evaluate_model(
+        model, dataset, progress=False, short_side=64, row_hooks=[planarity_row], return_rows=True
+    )
+    protocol = get_protocol("synthetic")
+    predictor = model_predictor(model.eval(), "cpu", 64)
+    for i, row in enumerate(result["rows"]):
+        sample = prepare_sample(dataset[i], protocol)
+        prediction = predictor([sample])[0]
+        assert row == score_prediction(prediction, "log_depth", sample, protocol, [planarity_row])
+        aligned, _, valid = align_prediction(prediction, "log_depth", sample, protocol)
+        planes = planarity_error(
+            aligned[Alignment.SCALE][0, 0],
+            sample["intrinsics"],
+            sample["plane_id"][0],
+            valid[0, 0],
+            sample["normals"],
+        )
+        assert row["scale_planarity"] == planes["planarity"] is not None
+        assert row["scale_normal_err_deg"] == planes["normal_err_deg"]
+        assert row["scale_right_angle_err_deg"] is not None
+    assert set(result["extra"]) == {
+        "disparity_shift_err",
+        "scale_right_angle_err_deg",
+        "scale_planarity",
+        "scale_normal_err_deg",
+    }
+
+
+def test_saved_predictions_reproduce_the_run(tmp_path):
+    torch.manual_seed(0)
+    model = models.build_model("tiny_lrn").eval()
+    dataset = [_scene(0, 40, 50), _scene(1, 40, 50)]
+    writer = PredictionWriter(tmp_path, "nyu")
+    first = evaluate_predictions(
+        dataset, model_predictor(model, "cpu", 64), "log_depth", "nyu", progress=False,
+        return_rows=True, consumers=[writer],
+    )  # fmt: skip
+    assert writer.evaluate() == {"num_saved": 2}
+    saved = np.load(tmp_path / "nyu" / "s0.npy")
+    assert saved.shape == (24, 34) and saved.dtype == np.float32  # the cropped GT size
+    assert (
+        orphaned_temp_files(tmp_path / "nyu") == [] and len(list((tmp_path / "nyu").iterdir())) == 2
+    )
+    again = evaluate_predictions(
+        dataset, file_predictor(tmp_path, "nyu"), "log_depth", "nyu", progress=False,
+        return_rows=True,
+    )  # fmt: skip
+    assert again["rows"] == first["rows"]
+
+
+# --- datasets ------------------------------------------------------------------------------------
+
+
+def test_open_eval_dataset_renders_procedural_sets_and_asks_for_other_roots():
+    dataset, note = open_eval_dataset("synthetic", None, num=2, size=(16, 16))
+    assert note is None and len(dataset) == 2 and dataset[0]["target"].shape == (1, 16, 16)
+    assert not get_protocol("synthetic").needs_root and get_protocol("nyu").needs_root
+    with pytest.raises(ValueError, match="--root nyu=DIR"):
+        open_eval_dataset("nyu", None)
