@@ -70,7 +70,7 @@ class _Recorder(nn.Module):
 
 def test_model_predictor_runs_the_network_at_network_input_size():
     model = _Recorder()
-    sample = {**_scene(h=112, w=154)}
+    sample = _scene(h=112, w=154)
     outputs = model_predictor(model, "cpu", 384)([sample])
     assert model.sizes == [(384, 512)] and outputs[0].shape == (1, 384, 512)
 
