@@ -80,6 +80,11 @@ def log_depth_to_disparity(log_depth: Tensor) -> Tensor:
     return torch.exp(-log_depth)
 
 
+def disparity_to_log_depth(disparity: Tensor) -> Tensor:
+    """``log_depth = -log(disparity)`` for positive disparities (the caller masks the rest)."""
+    return -torch.log(disparity)
+
+
 def depth_to_log_depth(depth: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:
     """``log(depth)``; invalid pixels (``mask`` False, or depth <= eps) become 0."""
     valid = depth > eps if mask is None else mask & (depth > eps)

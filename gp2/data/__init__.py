@@ -3,7 +3,15 @@
 from gp2.data import adapters  # noqa: F401  (registers every adapter)
 from gp2.data.base import DepthDataset
 from gp2.data.build import build_dataset, dataset_names
+from gp2.data.evalsets import open_eval_dataset
 from gp2.data.io import SampleReadError
 from gp2.data.subsets import UtsRatioSplit
 
-__all__ = ["DepthDataset", "SampleReadError", "UtsRatioSplit", "build_dataset", "dataset_names"]
+__all__ = [
+    "DepthDataset",
+    "SampleReadError",
+    "UtsRatioSplit",
+    "build_dataset",
+    "dataset_names",
+    "open_eval_dataset",
+]

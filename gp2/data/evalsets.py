@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gp2.data.adapters._evalbase import EvalDepthDataset
-from gp2.data.base import build_dataset
+from gp2.data.build import build_dataset
 from gp2.data.manifest import resolve_manifest, write_manifest
 from gp2.registry import DATASETS
 

@@ -34,6 +34,7 @@ from gp2.geometry import (
     align_disparity_to_depth,
     depth_to_disparity,
     depth_to_log_depth,
+    disparity_to_log_depth,
     log_depth_to_disparity,
     num_valid,
     unproject,
@@ -191,7 +192,7 @@ def log_depth_and_disparity(values: Tensor, space: PredictionSpace | str) -> tup
     # count as the farthest positive disparity of the map (SCALE_SHIFT, the default alignment
     # for disparity, uses the values as they are).
     floor = values[values > 0].min()
-    return -torch.log(values.clamp(min=float(floor))), values
+    return disparity_to_log_depth(values.clamp(min=float(floor))), values
 
 
 def log_median_shift(log_depth_pred: Tensor, depth_gt: Tensor, valid: Tensor) -> Tensor:
