@@ -1,4 +1,5 @@
-"""Contract tests over the model registry, inference and checkpoints (CPU, seconds)."""
+"""Model presets, inference and checkpoints (CPU, seconds); the registry-wide forward/backward
+contract of every model is in test_contracts.py."""
 
 from __future__ import annotations
 
@@ -18,8 +19,6 @@ from gp2.models import (
     save_model,
 )
 from gp2.models.zoo import B5_CHANNELS, LITE0_CHANNELS
-
-FAST_MODELS = ["tiny_lrn", "small_lrn", "lite0_lrn"]
 
 
 def num_params(model: torch.nn.Module) -> int:
@@ -47,22 +46,6 @@ def test_registry_lists_presets_and_miss_names_them():
     assert {"lite0_lrn", "b5_lrn", "tiny_lrn", "small_lrn"} <= set(model_names())
     with pytest.raises(KeyError, match="lite0_lrn.*Known model"):
         build_model("lite0_lrm")
-
-
-@pytest.mark.parametrize("name", FAST_MODELS)
-def test_forward_backward_contract(name):
-    torch.manual_seed(0)
-    model = build_model(name)
-    assert model.output_space == "log_depth"
-    assert model.config == {"name": name}
-    image = torch.rand(2, 3, 64, 96)
-    log_depth = model(image)
-    assert log_depth.shape == (2, 1, 64, 96) and log_depth.dtype == torch.float32
-    assert torch.isfinite(log_depth).all()
-    log_depth.square().mean().backward()
-    grads = [p.grad for p in model.parameters()]
-    assert all(g is not None and torch.isfinite(g).all() for g in grads)
-    assert all(g.abs().sum() > 0 for g in grads)
 
 
 def test_b5_forward_channels_and_params(b5):
@@ -93,6 +76,7 @@ def test_input_must_be_multiple_of_32():
 
 def test_channels_last_is_a_layout_switch_only():
     model = build_model("tiny_lrn").eval()
+    assert model.channels_last is False, "the config owns the default; the model starts off"
     image = torch.rand(2, 3, 64, 64)
     with torch.no_grad():
         model.channels_last = True

@@ -1,4 +1,4 @@
-"""The GP² Light-Weight RefineNet decoder and the depth model wrapper (DESIGN.md §5).
+"""The GP² Light-Weight RefineNet decoder and the depth model wrapper (docs/design.md §5).
 
 Shapes: ``B`` batch, ``C_i`` channels of level i (i = 1..5 at strides 2..32), ``H, W`` input size
 (multiples of 32). The decoder maps the five encoder maps to ``log_depth [B,1,H,W]``.
@@ -96,12 +96,15 @@ class DepthModel(nn.Module):
 
     ``channels_last`` (a runtime switch, not part of the config) runs the network on NHWC
     activations: on CPU the 5x5 max-pools of the CRP blocks are ~3x faster that way, which makes a
-    training step ~3x faster. Weights and the returned map keep the default layout.
+    training step ~3x faster. Weights and the returned map keep the default layout. The model
+    has no opinion of its own: it starts off (NCHW) and whoever runs it sets the switch, the
+    trainer from ``ModelConfig.channels_last``, the one owner of that default (§7). NHWC and NCHW
+    give the same values up to float rounding (~1e-6 in log-depth), not bit for bit.
     """
 
     output_space = "log_depth"
 
-    def __init__(self, backbone: nn.Module, decoder: nn.Module, channels_last: bool = True):
+    def __init__(self, backbone: nn.Module, decoder: nn.Module, channels_last: bool = False):
         super().__init__()
         self.backbone = backbone
         self.decoder = decoder
