@@ -18,7 +18,7 @@ from gp2.models.leres import (
 )
 from gp2.models.pcm import PCM, LeReSPCM, normalize_depth
 
-# timm resnext101_32x8d without its 1000-way classifier (reference_impls.md §4).
+# timm resnext101_32x8d without its 1000-way classifier (docs/design.md §10).
 OFFICIAL_ENCODER_PARAMS = 86.74e6
 
 

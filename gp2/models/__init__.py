@@ -1,4 +1,4 @@
-"""Depth models (DESIGN.md §5): GP² LRN presets, checkpoints, inference.
+"""Depth models (docs/design.md §5): GP² LRN presets, checkpoints, inference.
 
 Importing this package registers every preset: it imports each module in ``gp2/models/``, so a
 new model family only needs a module with ``@MODELS.register("name")`` presets.

@@ -18,7 +18,7 @@ from gp2.models.backbones import STEM, ConvEncoder, TimmTaps
 from gp2.models.lrn import DepthModel, LRNDecoder
 from gp2.registry import MODELS
 
-# The official GP² levels (reference_impls.md §0.2, §4): timm block indices or the stem.
+# The official GP² levels (docs/design.md §5, §10): timm block indices or the stem.
 LITE0_TAPS = (0, 1, 2, 3, 6)
 B5_TAPS = (STEM, 1, 2, 4, 6)
 LITE0_CHANNELS = [16, 24, 40, 80, 320]
