@@ -253,8 +253,8 @@ def pcm_training_pair(
     ``n - Delta = s d / (s q + 0.5)`` with ``Delta = (0.5 - s m) / (s q + 0.5)``, ``m = min d``,
     ``q = p98(d - m)``. We draw ``Delta`` (clipped to what a positive ``s`` can reach,
     ``-m/q < Delta < 1``), solve ``s = 0.5 (1 - Delta) / (Delta q + m)`` and draw
-    ``alpha = f_given / f_true``. The default ranges are the paper's as the reference notes
-    recall them (not re-checked against the paper).
+    ``alpha = f_given / f_true``. The default ranges are the LeReS paper's as recalled, not
+    re-checked against it (docs/design.md §10).
 
     Args:
         depth: ``[B,1,H,W]`` true depth (metric, or any scale); mask: valid pixels (``depth > 0``).
