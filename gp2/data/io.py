@@ -111,9 +111,11 @@ def read_pfm(path: str | Path) -> np.ndarray:
             raise SampleReadError(path, f"malformed PFM header: {err}") from None
         dtype = "<f4" if scale < 0 else ">f4"
         channels = PFM_HEADERS[kind]
-        data = np.frombuffer(f.read(), dtype=dtype)
-    if data.size != width * height * channels:
-        raise SampleReadError(path, f"truncated PFM: {data.size} of {width * height * channels}")
+        payload = f.read()
+    expected = 4 * width * height * channels
+    if len(payload) != expected:
+        raise SampleReadError(path, f"truncated PFM: {len(payload)} of {expected} bytes")
+    data = np.frombuffer(payload, dtype=dtype)
     shape = (height, width, channels) if channels == 3 else (height, width)
     # PFM stores the bottom row first.
     return np.ascontiguousarray(np.flipud(data.reshape(shape))).astype(np.float32)
