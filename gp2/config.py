@@ -1,7 +1,8 @@
-"""Typed, strict experiment configs loaded from YAML (DESIGN.md §7).
+"""Typed, strict experiment configs loaded from YAML (docs/design.md §7).
 
 A config file is YAML whose top-level sections mirror :class:`Config` (``data``, ``model``,
-``loss``, ``optim``, ``train``, ``eval``, ``demo``). ``_base_: [a.yaml, ...]`` (paths relative to
+``loss``, ``optim``, ``train``, ``eval``; ``demo`` belongs to the experiment runner in
+``gp2.experiments.demo``, which validates it). ``_base_: [a.yaml, ...]`` (paths relative to
 the file) is merged first, the file on top: mappings merge key by key, everything else is
 replaced. Command-line overrides are dotted ``key=value`` pairs whose values are parsed as YAML
 and then typed by the schema, e.g. ``train.max_steps=200`` or ``data.roots.megadepth=/data/md``.
@@ -19,15 +20,20 @@ import subprocess
 import types
 import typing
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import yaml
+
+from gp2.engine.optim import OPTIMIZERS, SCHEDULES
+from gp2.fileio import write_text_atomic
+from gp2.structures import Alignment
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO_ROOT / "configs"
 DATA_ROOT_ENV = "GP2_DATA_ROOT"
 
 Precision = Literal["fp32", "bf16", "fp16"]
+SectionT = TypeVar("SectionT")
 
 
 class ConfigError(ValueError):
@@ -91,8 +97,10 @@ class ModelConfig:
     """Local file with encoder weights (no download), or null for random init."""
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Extra keyword arguments of ``build_model``."""
-    channels_last: bool = False
-    """Run the model in channels_last memory format (faster convolutions on GPUs)."""
+    channels_last: bool = True
+    """Train the network on channels_last (NHWC) activations, the model's layout switch: on CPU
+    the 5x5 max-pools of the LRN decoder run ~3x faster that way, on GPUs the convolutions do.
+    Weights keep the default layout (converting them too changes float rounding)."""
     sync_bn: bool = False
     """Under multi-GPU DDP, BatchNorm statistics over the global batch (SyncBatchNorm)."""
 
@@ -114,7 +122,8 @@ class OptimConfig:
     """Optimizer, learning-rate schedule and gradient clipping."""
 
     name: str = "lookahead_radam"
-    """timm optimizer name (``create_optimizer_v2``): ``lookahead_radam``, ``sgd``, ``adamw``."""
+    """Registered optimizer (``gp2.engine.optim.OPTIMIZERS``, timm's names): ``lookahead_radam``,
+    ``sgd``, ``adamw``, ..."""
     lr: float = 1e-3
     """Peak learning rate."""
     weight_decay: float = 0.0
@@ -123,8 +132,9 @@ class OptimConfig:
     """Momentum (SGD only)."""
     grad_clip: float = 0.0
     """Clip the global gradient norm to this value (0: off)."""
-    scheduler: Literal["constant", "cosine", "multistep"] = "constant"
-    """Learning-rate schedule after warm-up."""
+    scheduler: str = "constant"
+    """Learning-rate schedule after warm-up (``gp2.engine.optim.SCHEDULES``): ``constant``,
+    ``cosine``, ``multistep``."""
     warmup_steps: int = 0
     """Linear warm-up steps from ``warmup_start`` x lr to lr."""
     warmup_start: float = 0.1
@@ -179,20 +189,13 @@ class EvalConfig:
     """Evaluation datasets (with ``protocol``)."""
     every: int = 0
     """Steps between validations (0: only after the last step)."""
-    best_metric: str = "uts.delta1_err"
-    """``<uts|utss>.<metric>`` averaged over the sets; lower is better."""
+    best_metric: str = "scale/delta1_err"
+    """``<alignment>/<metric>`` (alignment ``scale`` or ``scale_shift``) averaged over the sets;
+    lower is better."""
     batch_size: int = 1
     """Evaluation batch size."""
     short_side: int = 384
     """Network input: the image's shorter side is resized to this (multiple of 32)."""
-
-
-@_section
-class DemoConfig:
-    """Extra runs that ``scripts/train.py`` trains the same way, for a side-by-side table."""
-
-    compare: tuple[str, ...] = ()
-    """Loss names; each trains a baseline in run_dir/<loss> with only the loss changed."""
 
 
 @_section
@@ -205,7 +208,9 @@ class Config:
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
     eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
-    demo: DemoConfig = dataclasses.field(default_factory=DemoConfig)
+    demo: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Settings of the side-by-side runs of ``scripts/train.py``; validated by
+    ``gp2.experiments.demo`` (the training core never reads them)."""
 
     def __post_init__(self) -> None:
         _check_consistency(self)
@@ -244,6 +249,12 @@ def from_dict(tree: dict[str, Any], origins: dict[str, str] | None = None) -> Co
     return _convert(tree, Config, "", origins or {})
 
 
+def section_from_dict(tree: dict[str, Any], cls: type[SectionT], key: str) -> SectionT:
+    """Validate the mapping at ``key`` into the frozen dataclass ``cls``, as strictly as the
+    built-in sections (an unknown key or a wrong type is a :class:`ConfigError` naming it)."""
+    return _convert(tree, cls, key, {})
+
+
 def to_dict(obj: Any) -> Any:
     """A config (or section) as plain YAML-safe data: dicts, lists, str, numbers, None."""
     if dataclasses.is_dataclass(obj):
@@ -269,9 +280,7 @@ def save_config(cfg: Config, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     header = f"# resolved gp2 config; git commit {git_commit()}\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    os.replace(tmp, path)
+    write_text_atomic(path, header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
 def git_commit() -> str:
@@ -522,10 +531,19 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"data.crop_size {cfg.data.crop_size} must be multiples of 32")
     if not 0.0 <= cfg.data.max_skip_fraction <= 1.0:
         raise ConfigError("data.max_skip_fraction must be in [0, 1]")
+    for key, registry, name in (
+        ("optim.name", OPTIMIZERS, cfg.optim.name),
+        ("optim.scheduler", SCHEDULES, cfg.optim.scheduler),
+    ):
+        try:
+            registry.get(name)
+        except KeyError as err:
+            raise ConfigError(f"{key}: {err.args[0]}") from None
     if cfg.optim.scheduler == "multistep" and not cfg.optim.milestones:
         raise ConfigError("optim.scheduler=multistep needs optim.milestones (steps)")
-    section, _, _ = cfg.eval.best_metric.partition(".")
-    if section not in ("uts", "utss"):
+    alignment, _, metric = cfg.eval.best_metric.partition("/")
+    if alignment not in {a.value for a in Alignment} or not metric:
         raise ConfigError(
-            f"eval.best_metric {cfg.eval.best_metric!r} must be uts.<metric> or utss.<metric>"
+            f"eval.best_metric {cfg.eval.best_metric!r} must be scale/<metric> or "
+            f"scale_shift/<metric> (the alignments formerly called uts and utss)"
         )

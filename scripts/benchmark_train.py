@@ -33,13 +33,11 @@ def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
             f"train.run_dir={run_dir}",
             f"train.device={device}",
             f"train.precision={args.precision if device == 'cuda' else 'fp32'}",
-            f"model.channels_last={device == 'cuda'}",
             "train.resume=never",
             "train.save_every=0",
             "train.image_every=0",
             "train.progress=false",
             "eval.sets=[]",
-            "demo.compare=[]",
         ]
         trainer = Trainer(load_config(args.config, overrides))
         trainer.fit()

@@ -13,7 +13,8 @@ import sys
 
 from gp2.config import ConfigError, load_config
 from gp2.engine import distributed
-from gp2.engine.trainer import TrainingError, format_results, run_experiment
+from gp2.engine.trainer import TrainingError
+from gp2.experiments.demo import format_results, run_experiment
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,6 +16,7 @@ from gp2.config import (
     to_dict,
     with_overrides,
 )
+from gp2.experiments.demo import demo_config
 
 ALL_CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
 
@@ -114,6 +115,41 @@ def test_cross_field_checks(tree_dir):
             load_config(tree_dir / "child.yaml", [override])
 
 
+@pytest.mark.parametrize(
+    ("override", "named", "closest"),
+    [
+        ("optim.name=lookahead_radm", "optim.name", "lookahead_radam"),
+        ("optim.scheduler=cosin", "optim.scheduler", "cosine"),
+    ],
+)
+def test_optimizer_and_schedule_names_are_checked_against_their_registries(
+    tree_dir, override, named, closest
+):
+    with pytest.raises(ConfigError) as err:
+        load_config(tree_dir / "child.yaml", [override])
+    message = str(err.value)
+    assert named in message and f"Did you mean {closest!r}" in message and "\n" not in message
+
+
+def test_best_metric_names_an_alignment_and_a_metric(tree_dir):
+    cfg = load_config(tree_dir / "child.yaml", ["eval.best_metric=scale_shift/rel"])
+    assert cfg.eval.best_metric == "scale_shift/rel"
+    for old in ("uts.delta1_err", "utss/delta1_err", "scale/", "scale"):
+        with pytest.raises(ConfigError, match="scale/<metric>"):
+            load_config(tree_dir / "child.yaml", [f"eval.best_metric={old}"])
+
+
+def test_demo_section_is_validated_by_the_demo_strictly(tree_dir):
+    cfg = load_config(tree_dir / "child.yaml", ["demo.compare=[utss_only, uts_only]"])
+    assert demo_config(cfg).compare == ("utss_only", "uts_only")
+    assert demo_config(load_config(tree_dir / "child.yaml")).compare == ()
+    typo = load_config(tree_dir / "child.yaml", ["demo.comapre=[utss_only]"])
+    with pytest.raises(ConfigError, match="'demo.comapre'.*Did you mean 'demo.compare'"):
+        demo_config(typo)
+    with pytest.raises(ConfigError, match="demo.compare"):
+        demo_config(load_config(tree_dir / "child.yaml", ["demo.compare=3"]))
+
+
 def test_missing_required_key(tree_dir):
     with pytest.raises(ConfigError, match="model"):
         from_dict({"data": {"train": [{"name": "x"}]}, "train": {"max_steps": 1, "run_dir": "r"}})
@@ -186,7 +222,7 @@ def test_every_shipped_config_names_registered_pieces(path):
 
     cfg = load_config(path)
     assert cfg.model.name in MODELS and cfg.loss.name in LOSSES
-    assert all(loss in LOSSES for loss in cfg.demo.compare)
+    assert all(loss in LOSSES for loss in demo_config(cfg).compare)
     for spec in cfg.data.train + cfg.eval.sets:
         assert spec.name in dataset_names(), spec.name
     for spec in cfg.eval.sets:

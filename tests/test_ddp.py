@@ -7,18 +7,8 @@ import os
 import socket
 from pathlib import Path
 
-import pytest
 import torch
 import torch.multiprocessing as mp
-
-pytest.importorskip(
-    "gp2.data.loader", reason="the training loader (gp2.data.loader) has not landed"
-)
-pytest.importorskip("gp2.models", reason="the model zoo (gp2.models) has not landed")
-from gp2.data import dataset_names  # noqa: E402
-
-if "synthetic" not in dataset_names():
-    pytest.skip("the synthetic dataset adapter has not landed", allow_module_level=True)
 
 SIZE = [32, 32]
 

@@ -17,16 +17,7 @@ import yaml
 from gp2.config import ConfigError, from_dict, load_config
 from gp2.engine.distributed import per_rank_batch_size
 from gp2.engine.trainer import Trainer, TrainingError
-
-pytest.importorskip(
-    "gp2.data.loader", reason="the training loader (gp2.data.loader) has not landed"
-)
-pytest.importorskip("gp2.models", reason="the model zoo (gp2.models) has not landed")
-from gp2.data import dataset_names  # noqa: E402
-from gp2.models import load_model  # noqa: E402
-
-if "synthetic" not in dataset_names():
-    pytest.skip("the synthetic dataset adapter has not landed", allow_module_level=True)
+from gp2.models import load_model
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = [64, 64]
@@ -127,12 +118,24 @@ def test_consecutive_nonfinite_steps_abort(tmp_path):
 
 def test_skipped_share_above_limit_aborts_naming_the_dataset(tmp_path):
     trainer = Trainer(from_dict(tiny_tree(tmp_path, 1, data={"max_skip_fraction": 0.1})))
-    healthy = {"dataset": ["synthetic"] * 4, "num_skipped": 0}
+    healthy = {"dataset": ["synthetic"] * 4, "num_skipped_per_sample": [0] * 4}
     for _ in range(20):
         trainer._account(healthy, None)
+    assert trainer.state.num_read == {"synthetic": 80}
     with pytest.raises(TrainingError, match="dataset 'synthetic'.*max_skip_fraction=0.1"):
         for _ in range(20):
-            trainer._account({"dataset": ["synthetic"] * 4, "num_skipped": 2}, None)
+            trainer._account(
+                {"dataset": ["synthetic"] * 4, "num_skipped_per_sample": [0, 2, 0, 0]}, None
+            )
+
+
+def test_skips_are_counted_under_the_dataset_of_the_sample_that_replaced_them(tmp_path):
+    trainer = Trainer(from_dict(tiny_tree(tmp_path, 1)))
+    batch = {"dataset": ["a", "b", "a"], "num_skipped_per_sample": [0, 3, 1]}
+    trainer._account(batch, None)
+    # each sample is one successful read plus the unreadable files it stood in for
+    assert trainer.state.num_read == {"a": 3, "b": 4}
+    assert trainer.state.num_skipped == {"a": 1, "b": 3}
 
 
 def test_checkpoint_of_another_model_is_refused(tmp_path):
@@ -178,7 +181,7 @@ def test_run_dir_holds_config_checkpoints_events_and_best(tmp_path):
     assert {"config.yaml", "last.pt", "best.pt", "step_00000002.pt"} <= names
     assert any(name.startswith("events.out.tfevents") for name in names)
     metrics = summary["metrics"]["synthetic_test"]
-    assert 0.0 <= metrics["uts"]["delta1_err"] <= 1.0 and metrics["uts"]["rel"] > 0
+    assert 0.0 <= metrics["scale"]["delta1_err"] <= 1.0 and metrics["scale"]["rel"] > 0
     assert load_model(tmp_path / "best.pt").config == trainer.model.config
 
 
@@ -203,3 +206,11 @@ def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
     resumed = tiny_tree(run_dir, step + 2)
     assert Trainer(from_dict(resumed)).fit()["step"] == step + 2
     assert torch.load(run_dir / "last.pt", weights_only=True)["trainer"]["step"] == step + 2
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_the_config_sets_the_training_layout(tmp_path, channels_last):
+    tree = tiny_tree(tmp_path, 1, model={"channels_last": channels_last})
+    trainer = Trainer(from_dict(tree))
+    assert trainer.model.channels_last is channels_last
+    assert Trainer(from_dict(tiny_tree(tmp_path / "default", 1))).model.channels_last is True

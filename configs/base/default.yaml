@@ -13,7 +13,7 @@ train:
   resume: auto
   max_consecutive_nonfinite: 20
 loss:
-  name: gp2                # 1[UTS] * L_UTS + L_UTSS per sample (DESIGN.md §3)
+  name: gp2                # 1[UTS] * L_UTS + L_UTSS per sample (docs/design.md §3)
 data:
   train: []
   crop_size: [384, 384]

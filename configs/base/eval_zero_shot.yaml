@@ -2,7 +2,7 @@
 # These are zero-shot test sets: best.pt is for monitoring; report last.pt as the paper does.
 eval:
   every: 10000
-  best_metric: uts.delta1_err
+  best_metric: scale/delta1_err
   sets:
     - {name: nyu, split: test, protocol: nyu}
     - {name: tum, split: test, protocol: tum, max_samples: 500}

@@ -1,6 +1,6 @@
 # The LeReS training scheme as the paper reports it: SGD, batch 40, lr 0.02, decay 0.1, 448², hflip 0.5.
 # (The public LeReS script differs: lr 0.001, 16 x 4 GPUs, x0.1 at epochs 10/25/40 of 50, wd 5e-4,
-# clip 10; see reference_impls.md §1.3.) Milestones are those epochs as fractions of max_steps.
+# clip 10; see docs/design.md §10.) Milestones are those epochs as fractions of max_steps.
 optim:
   name: sgd
   lr: 0.02

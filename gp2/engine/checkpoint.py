@@ -16,21 +16,16 @@ from typing import Any
 import numpy as np
 import torch
 
+from gp2.fileio import atomic_path
+
 LAST = "last.pt"
 BEST = "best.pt"
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
-    """Write ``state`` to ``path`` via a temp file and ``os.replace``: a kill never leaves half."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    """Write ``state`` to ``path`` atomically (``gp2.fileio``): a kill never leaves half."""
+    with atomic_path(path) as tmp:
         torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -87,13 +82,12 @@ class CheckpointManager:
 
 def _link_or_copy(src: Path, dst: Path) -> None:
     # A hard link costs nothing; a later os.replace of last.pt leaves the linked inode intact.
-    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+    with atomic_path(dst) as tmp:
+        tmp.unlink(missing_ok=True)  # left by an earlier process of the same pid
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
 
 
 def capture_rng_state() -> dict[str, Any]:

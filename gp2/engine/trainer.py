@@ -1,9 +1,11 @@
-"""The training loop: ``Trainer(cfg).fit()`` (DESIGN.md §7).
+"""The training loop: ``Trainer(cfg).fit()`` (docs/design.md §7).
 
 ``__init__`` builds everything from the config (model, loss, optimizer, schedule, precision,
 data, checkpoints) and resumes; ``fit`` loops ``while step < max_steps`` with named periodic
 actions (log, images, validate, save); ``train_step`` does one optimizer step. The same code runs
 in one CPU process and under ``torchrun`` (each rank draws its own shard of the mixture).
+Optimizers and schedules come from ``gp2.engine.optim``; the image log is drawn by
+``gp2.evaluation.report``.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import random
 import re
 import signal
 import threading
@@ -20,20 +23,16 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
+from torch.utils.data import Dataset
+from torch.utils.tensorboard import SummaryWriter
 from tqdm.auto import tqdm
 
-from gp2.config import (
-    Config,
-    ConfigError,
-    OptimConfig,
-    resolve_root,
-    save_config,
-    to_dict,
-    with_overrides,
-)
+from gp2.config import Config, ConfigError, resolve_root, save_config, to_dict
+from gp2.data import build_dataset
+from gp2.data.loader import build_train_loader
+from gp2.data.transforms import build_train_transform
 from gp2.engine import distributed
 from gp2.engine.checkpoint import (
     CheckpointManager,
@@ -41,7 +40,14 @@ from gp2.engine.checkpoint import (
     load_checkpoint,
     restore_rng_state,
 )
+from gp2.engine.optim import build_optimizer, build_schedule
 from gp2.engine.precision import Precision
+from gp2.evaluation import evaluate_model
+from gp2.evaluation.report import depth_triptych_rows
+from gp2.geometry import disparity_to_depth, log_depth_to_depth
+from gp2.losses import build_loss, reduce_batch
+from gp2.models import build_model
+from gp2.structures import Alignment, Batch, TargetKind
 
 
 class TrainingError(RuntimeError):
@@ -71,47 +77,10 @@ class TrainState:
             setattr(self, key, dict(value) if isinstance(value, dict) else value)
 
 
-class LrFactor:
-    """Learning-rate multiplier of step ``t``: linear warm-up, then constant/cosine/multistep."""
-
-    def __init__(self, cfg: OptimConfig, max_steps: int) -> None:
-        self.scheduler = cfg.scheduler
-        self.warmup_steps = cfg.warmup_steps
-        self.warmup_start = cfg.warmup_start
-        self.milestones = tuple(cfg.milestones)
-        self.decay = cfg.decay
-        self.min_lr_ratio = cfg.min_lr_ratio
-        self.max_steps = max_steps
-
-    def __call__(self, step: int) -> float:
-        if step < self.warmup_steps:
-            return self.warmup_start + (1 - self.warmup_start) * step / self.warmup_steps
-        if self.scheduler == "multistep":
-            return self.decay ** sum(step >= m for m in self.milestones)
-        if self.scheduler == "cosine":
-            span = max(1, self.max_steps - self.warmup_steps)
-            progress = min(1.0, (step - self.warmup_steps) / span)
-            cosine = 0.5 * (1 + math.cos(math.pi * progress))
-            return self.min_lr_ratio + (1 - self.min_lr_ratio) * cosine
-        return 1.0
-
-
-def build_optimizer(model: torch.nn.Module, cfg: OptimConfig) -> torch.optim.Optimizer:
-    """timm's optimizer factory (``lookahead_radam`` = RAdam wrapped in Lookahead k=6, a=0.5)."""
-    from timm.optim import create_optimizer_v2
-
-    return create_optimizer_v2(
-        model, opt=cfg.name, lr=cfg.lr, weight_decay=cfg.weight_decay, momentum=cfg.momentum
-    )
-
-
 class Trainer:
     """Trains ``cfg.model`` on ``cfg.data`` with ``cfg.loss``; see the module docstring."""
 
     def __init__(self, cfg: Config) -> None:
-        from gp2.losses import build_loss
-        from gp2.models import build_model
-
         self.cfg = cfg
         for spec in cfg.data.train + cfg.eval.sets:  # a missing root fails before any building
             resolve_root(cfg.data, spec)
@@ -129,14 +98,12 @@ class Trainer:
                 cfg.model.name, pretrained=cfg.model.pretrained, **cfg.model.options
             )
         self.model.to(self.device)
-        if cfg.model.channels_last:
-            self.model.to(memory_format=torch.channels_last)
+        self._set_layout(cfg.model.channels_last)
         with _config_key("loss.name"):
             options = {"min_valid": cfg.loss.min_valid, **cfg.loss.options}
             self.loss_fn = build_loss(cfg.loss.name, **options)
-        self.optimizer = build_optimizer(self.model, cfg.optim)
-        self.lr_factor = LrFactor(cfg.optim, cfg.train.max_steps)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_factor)
+        self.optimizer = build_optimizer(cfg.optim, self.model)
+        self.scheduler = build_schedule(cfg.optim, self.optimizer, cfg.train.max_steps)
         self.precision = Precision(cfg.train.precision, self.device.type)
         self.loader = self._build_loader()
         self.state = TrainState()
@@ -144,8 +111,8 @@ class Trainer:
         _seed_everything(cfg.train.seed + self.dist.rank)
         self._resume()
         self.ddp_model = self._wrap_ddp()
-        self.eval_sets: dict[str, Any] | None = None
-        self.writer = None
+        self.eval_sets: dict[str, Dataset] | None = None
+        self.writer: SummaryWriter | None = None
         self.last_metrics: dict[str, Any] = {}
         self.timings: list[tuple[float, float]] = []  # (data wait s, whole step s) per step
         self._stop_signal: int | None = None
@@ -153,11 +120,18 @@ class Trainer:
 
     # --- building --------------------------------------------------------------------------
 
-    def _build_loader(self):
-        from gp2.data import build_dataset
-        from gp2.data.loader import build_train_loader
-        from gp2.data.transforms import build_train_transform
+    def _set_layout(self, channels_last: bool) -> None:
+        # The config owns the training layout; every gp2 model has this runtime switch.
+        if not hasattr(self.model, "channels_last"):
+            if channels_last:
+                raise ConfigError(
+                    f"model.channels_last=true but {type(self.model).__name__} has no layout "
+                    f"switch; set model.channels_last=false"
+                )
+            return
+        self.model.channels_last = channels_last
 
+    def _build_loader(self):
         data = self.cfg.data
         datasets = [
             build_dataset(
@@ -183,9 +157,7 @@ class Trainer:
             world_size=self.dist.world_size,
         )
 
-    def _build_eval_sets(self) -> dict[str, Any]:
-        from gp2.data import build_dataset
-
+    def _build_eval_sets(self) -> dict[str, Dataset]:
         sets = {}
         for spec in self.cfg.eval.sets:
             root = resolve_root(self.cfg.data, spec)
@@ -213,7 +185,7 @@ class Trainer:
         cfg = self.cfg.train
         if self.dist.is_main:
             save_config(self.cfg, self.run_dir / "config.yaml")
-            self.writer = _summary_writer(self.run_dir)
+            self.writer = SummaryWriter(log_dir=str(self.run_dir))
         iterator = iter(self.loader)
         bar = tqdm(
             total=cfg.max_steps,
@@ -245,10 +217,8 @@ class Trainer:
         self.save(periodic=False)
         return self._summary(interrupted=False)
 
-    def train_step(self, batch: dict[str, Any]) -> dict[str, Any] | None:
+    def train_step(self, batch: Batch) -> dict[str, Any] | None:
         """One optimizer step on ``batch``; None when it was skipped (non-finite loss/gradient)."""
-        from gp2.losses import reduce_batch
-
         image, target, mask, is_uts = self._to_device(batch)
         self.optimizer.zero_grad(set_to_none=True)
         with self.precision.autocast():
@@ -256,8 +226,7 @@ class Trainer:
         # Losses run in fp32: log-depth residuals are small next to the values themselves.
         # The image guides the edge-aware terms (LeReS ranking); the others ignore it.
         per_image, terms = self.loss_fn(log_depth.float(), target, mask, is_uts, image=image)
-        min_valid = self.cfg.loss.min_valid
-        loss = reduce_batch(per_image, mask, min_valid=min_valid)
+        loss = self._batch_mean(per_image, mask)
         if not distributed.all_true(bool(torch.isfinite(loss)), self.device):
             return self._skip_nonfinite("loss")
         self.precision.backward(loss)
@@ -270,14 +239,17 @@ class Trainer:
         self.state.consecutive_nonfinite = 0
         values = {"loss/total": float(loss.detach()), "grad_norm": grad_norm}
         for name, per_term in terms.items():
-            term = reduce_batch(per_term.detach().float(), mask, min_valid=min_valid)
-            values[f"loss/{name}"] = float(term)
+            values[f"loss/{name}"] = float(self._batch_mean(per_term.detach().float(), mask))
         return {"scalars": values, "per_image": per_image.detach(), "log_depth": log_depth.detach()}
 
-    def _to_device(self, batch: dict[str, Any]) -> tuple[torch.Tensor, ...]:
+    def _batch_mean(self, per_image: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        # INTEGRATION POINT (the one reduction call site): min_valid belongs to the built loss;
+        # once build_loss's result carries it, this becomes the losses room's single reduction
+        # API and cfg.loss.min_valid is read only where the loss is built, above.
+        return reduce_batch(per_image, mask, min_valid=self.cfg.loss.min_valid)
+
+    def _to_device(self, batch: Batch) -> tuple[torch.Tensor, ...]:
         image = batch["image"].to(self.device, non_blocking=True)
-        if self.cfg.model.channels_last:
-            image = image.contiguous(memory_format=torch.channels_last)
         target = batch["target"].to(self.device, non_blocking=True)
         mask = batch["mask"].to(self.device, non_blocking=True)
         is_uts = batch["is_uts"].to(self.device, non_blocking=True)
@@ -308,7 +280,7 @@ class Trainer:
     def _should(self, every: int) -> bool:
         return every > 0 and self.state.step % every == 0
 
-    def _periodic(self, batch: dict[str, Any], result: dict[str, Any] | None, bar: tqdm) -> None:
+    def _periodic(self, batch: Batch, result: dict[str, Any] | None, bar: tqdm) -> None:
         cfg = self.cfg.train
         bar.update(1)
         if self._should(cfg.log_every) or self.state.step == cfg.max_steps:
@@ -322,11 +294,11 @@ class Trainer:
 
     # --- bookkeeping and logs --------------------------------------------------------------
 
-    def _account(self, batch: dict[str, Any], result: dict[str, Any] | None) -> None:
+    def _account(self, batch: Batch, result: dict[str, Any] | None) -> None:
+        # Each sample was one read plus the unreadable files it replaced (collate counts them).
         names = batch["dataset"]
-        for i, (name, skipped) in enumerate(_skips_per_sample(batch)):
-            sample_reads = 1 if i < len(names) else 0
-            self.state.num_read[name] = self.state.num_read.get(name, 0) + sample_reads + skipped
+        for name, skipped in zip(names, batch["num_skipped_per_sample"], strict=True):
+            self.state.num_read[name] = self.state.num_read.get(name, 0) + 1 + skipped
             self.state.num_skipped[name] = self.state.num_skipped.get(name, 0) + skipped
         self._check_skips()
         if result is None:
@@ -369,34 +341,33 @@ class Trainer:
                 loss=f"{window['loss/total']:.4f}", sps=f"{window['throughput/samples_per_s']:.1f}"
             )
 
-    def _log_images(self, batch: dict[str, Any], log_depth: torch.Tensor, num: int = 4) -> None:
-        rows = []
-        for i in range(min(num, log_depth.shape[0])):
-            rgb = (batch["image"][i].permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)
-            mask = batch["mask"][i, 0].numpy()
-            target = batch["target"][i, 0].numpy()
-            target_disparity = (
-                target if batch["target_kind"][i] == "disparity" else 1 / np.maximum(target, 1e-8)
-            )
-            pred_disparity = torch.exp(-log_depth[i, 0].float()).cpu().numpy()
-            rows.append(
-                np.concatenate(
-                    [rgb, _colormap(target_disparity, mask), _colormap(pred_disparity, None)], 1
-                )
-            )
+    def _log_images(self, batch: Batch, log_depth: torch.Tensor, num: int = 4) -> None:
+        count = min(num, log_depth.shape[0])
+        mask = batch["mask"][:count]
+        target = batch["target"][:count]
+        # UTSS targets are disparity up to scale and shift: shown as its inverse, whose
+        # structure the per-panel normalisation keeps.
+        is_disparity = torch.tensor(
+            [kind == TargetKind.DISPARITY for kind in batch["target_kind"][:count]]
+        ).view(-1, 1, 1, 1)
+        target_depth = torch.where(
+            is_disparity, disparity_to_depth(target, mask), torch.where(mask, target, 0.0)
+        )
+        pred_depth = log_depth_to_depth(log_depth[:count].float()).cpu()
+        grid = depth_triptych_rows(
+            batch["image"][:count].permute(0, 2, 3, 1).numpy(),
+            target_depth[:, 0].numpy(),
+            mask[:, 0].numpy(),
+            pred_depth[:, 0].numpy(),
+        )
         self.writer.add_image(
-            "train/rgb_target_prediction",
-            np.concatenate(rows, 0),
-            self.state.step,
-            dataformats="HWC",
+            "train/rgb_target_prediction", grid, self.state.step, dataformats="HWC"
         )
 
     # --- validation ------------------------------------------------------------------------
 
     def validate(self) -> dict[str, Any]:
         """Evaluate on each of ``eval.sets`` (rank 0); keep ``best.pt`` by ``eval.best_metric``."""
-        from gp2.evaluation import evaluate_model
-
         improved = False
         if self.dist.is_main:
             if self.eval_sets is None:
@@ -429,11 +400,11 @@ class Trainer:
 
     def _log_eval(self, results: dict[str, Any]) -> None:
         for set_name, result in results.items():
-            for section in ("uts", "utss"):
+            for section in (Alignment.SCALE, Alignment.SCALE_SHIFT):
                 for metric, value in result.get(section, {}).items():
                     if self.writer is not None:
                         self.writer.add_scalar(
-                            f"eval/{set_name}/{section}/{metric}", value, self.state.step
+                            f"eval/{set_name}/{section.value}/{metric}", value, self.state.step
                         )
 
     # --- checkpoints -----------------------------------------------------------------------
@@ -534,52 +505,6 @@ class Trainer:
         }
 
 
-# --- experiment: a run plus the comparison runs of demo.compare -------------------------------
-
-
-def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
-    """Train ``cfg`` and every ``demo.compare`` baseline (same everything but the loss, in
-    ``run_dir/<loss>``); returns ``{run label: fit summary}``."""
-    results = {cfg.loss.name: Trainer(cfg).fit()}
-    for loss_name in cfg.demo.compare:
-        if results[cfg.loss.name]["interrupted"]:
-            break
-        baseline = with_overrides(
-            cfg,
-            [
-                f"loss.name={loss_name}",
-                "loss.options={}",
-                f"train.run_dir={Path(cfg.train.run_dir) / loss_name}",
-                "demo.compare=[]",
-            ],
-        )
-        results[loss_name] = Trainer(baseline).fit()
-    return results
-
-
-def format_results(
-    results: dict[str, dict[str, Any]], columns=(("uts", "delta1_err"), ("uts", "rel"))
-) -> str:
-    """A small table: one row per run and eval set. Scale-only (UTS) columns measure geometry up
-    to scale; the affine-in-disparity (UTSS) delta1 beside them measures structure alone, so the
-    gap between the two is what the unknown disparity shift costs."""
-    columns = tuple(columns) + (("utss", "delta1_err"),)
-    lines = [
-        "lower is better; uts = scale-only alignment (geometry up to scale), utss = scale and "
-        "shift in disparity (structure only):"
-    ]
-    titles = "".join(f"{alignment + ' ' + metric:>17}" for alignment, metric in columns)
-    lines.append(f"{'run':<14}{'eval set':<18}{'steps':>7}" + titles)
-    for label, summary in results.items():
-        for set_name, result in summary["metrics"].items():
-            cells = "".join(
-                f"{result.get(alignment, {}).get(metric, float('nan')):>17.4f}"
-                for alignment, metric in columns
-            )
-            lines.append(f"{label:<14}{set_name:<18}{summary['step']:>7}" + cells)
-    return "\n".join(lines)
-
-
 # --- helpers ---------------------------------------------------------------------------------
 
 
@@ -593,45 +518,12 @@ def _config_key(key: str):
 
 
 def _seed_everything(seed: int) -> None:
-    import random
-
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
 
 
-def _skips_per_sample(batch: dict[str, Any]) -> list[tuple[str, int]]:
-    """(dataset, skipped reads) per sample of ``batch``."""
-    names = list(batch["dataset"])
-    per_sample = batch.get("num_skipped_per_sample")
-    if per_sample is not None:
-        return [(name, int(v)) for name, v in zip(names, per_sample)]
-    total = int(batch.get("num_skipped", 0))
-    if total == 0 or len(set(names)) == 1:
-        return [(name, total if i == 0 else 0) for i, name in enumerate(names)]
-    # Only the batch total is known and the batch mixes datasets: count it under their names.
-    mixed = "+".join(sorted(set(names)))
-    return [(name, 0) for name in names] + [(mixed, total)]
-
-
 def _mean_metric(results: dict[str, Any], key: str) -> float:
-    section, _, metric = key.partition(".")
+    section, _, metric = key.partition("/")
     values = [float(r[section][metric]) for r in results.values() if metric in r.get(section, {})]
     return sum(values) / len(values) if values else math.inf
-
-
-def _colormap(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
-    """Disparity-like map -> RGB uint8 (magma), normalised on its 2-98th percentiles."""
-    valid = np.isfinite(values) if mask is None else (mask & np.isfinite(values))
-    if not valid.any():
-        return np.zeros((*values.shape, 3), np.uint8)
-    low, high = np.percentile(values[valid], [2, 98])
-    scaled = np.clip((values - low) / max(high - low, 1e-8), 0, 1)
-    colored = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
-    return np.where(valid[..., None], colored, 0).astype(np.uint8)
-
-
-def _summary_writer(run_dir: Path):
-    from torch.utils.tensorboard import SummaryWriter
-
-    return SummaryWriter(log_dir=str(run_dir))

@@ -1,5 +1,6 @@
 """Results on disk and as tables: per-sample CSV, summary JSON, the paper's Markdown layout,
-and depth colormaps for side-by-side pictures. Every file is written atomically."""
+depth colormaps for side-by-side pictures and the trainer's image log. Every file is written
+atomically (``gp2.fileio``)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,7 @@ import csv
 import io
 import json
 import math
-import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from gp2.evaluation.protocols import PROTOCOLS
+from gp2.fileio import write_bytes_atomic, write_text_atomic
 
 # The paper's Table 1 columns, in its order; other benchmarks follow, by name.
 PAPER_DATASETS = ("tum", "nyu", "sintel", "eth3d", "ibims1")
@@ -24,10 +25,7 @@ PAPER_DATASETS = ("tum", "nyu", "sintel", "eth3d", "ibims1")
 def write_text(path: str | Path, text: str) -> Path:
     """``text`` to ``path`` atomically (temp file + rename), creating the folder."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
     return path
 
 
@@ -163,7 +161,25 @@ def write_png(path: str | Path, image_bgr: np.ndarray) -> Path:
     ok, data = cv2.imencode(".png", image_bgr)
     if not ok:
         raise ValueError(f"cannot encode {path} as PNG")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, data.tobytes())
     return path
+
+
+def depth_triptych_rows(
+    images: Sequence[np.ndarray],
+    target_depths: Sequence[np.ndarray],
+    masks: Sequence[np.ndarray],
+    pred_depths: Sequence[np.ndarray],
+) -> np.ndarray:
+    """RGB uint8 ``[N*H, 3*W, 3]``: per sample a row of image | target | prediction, depths
+    coloured by :func:`colorize_depth` (each on its own percentiles, so a target known only up
+    to scale, or up to scale and shift, still shows its structure). ``images`` are RGB ``[H,W,3]``
+    in [0, 1]; ``target_depths`` are 0 where ``masks`` is False; predictions are valid throughout.
+    """
+    rows = []
+    for image, target, mask, pred in zip(images, target_depths, masks, pred_depths, strict=True):
+        rgb = (np.clip(image, 0, 1) * 255).astype(np.uint8)
+        target_bgr = colorize_depth(target, np.asarray(mask, bool))
+        pred_bgr = colorize_depth(pred)
+        rows.append(np.concatenate([rgb, target_bgr[..., ::-1], pred_bgr[..., ::-1]], axis=1))
+    return np.concatenate(rows, axis=0)

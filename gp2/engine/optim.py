@@ -1,0 +1,106 @@
+"""Optimizers and learning-rate schedules by name (docs/design.md §7).
+
+``OPTIMIZERS`` and ``SCHEDULES`` hold what ``optim.name`` and ``optim.scheduler`` may say; the
+config checks its values against them, so a typo fails at load time with the known names. A
+schedule is the learning-rate multiplier after the shared linear warm-up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
+
+import torch
+from timm.optim import create_optimizer_v2
+
+from gp2.registry import Registry
+
+if TYPE_CHECKING:  # gp2.config checks names against these registries at import time
+    from gp2.config import OptimConfig
+
+OptimizerBuilder = Callable[["OptimConfig", "torch.nn.Module | Iterable"], torch.optim.Optimizer]
+# factor(step, schedule) -> lr multiplier, for steps at or after the end of warm-up
+ScheduleFn = Callable[[int, "LrFactor"], float]
+
+OPTIMIZERS: Registry[OptimizerBuilder] = Registry("optimizer")
+SCHEDULES: Registry[ScheduleFn] = Registry("schedule")
+
+
+def _timm_optimizer(name: str) -> OptimizerBuilder:
+    def build(cfg: OptimConfig, model_or_params: torch.nn.Module | Iterable):
+        # Given a module, timm leaves biases and norm layers out of the weight decay.
+        return create_optimizer_v2(
+            model_or_params,
+            opt=name,
+            lr=cfg.lr,
+            weight_decay=cfg.weight_decay,
+            momentum=cfg.momentum,
+        )
+
+    build.__doc__ = f"timm's {name!r} optimizer (``create_optimizer_v2``)."
+    return build
+
+
+# timm's names: "sgd" is SGD with Nesterov momentum, "lookahead_radam" RAdam in Lookahead
+# (k=6, alpha=0.5), the GP² recipe.
+for _name in ("sgd", "momentum", "adam", "adamw", "radam", "lookahead_radam", "lookahead_adamw"):
+    OPTIMIZERS.register(_name)(_timm_optimizer(_name))
+
+
+def build_optimizer(
+    cfg: OptimConfig, model_or_params: torch.nn.Module | Iterable
+) -> torch.optim.Optimizer:
+    """The optimizer ``cfg.name`` over a module's parameters (or an iterable of them)."""
+    return OPTIMIZERS.get(cfg.name)(cfg, model_or_params)
+
+
+@SCHEDULES.register("constant")
+def constant_schedule(step: int, schedule: LrFactor) -> float:
+    """The peak learning rate throughout."""
+    return 1.0
+
+
+@SCHEDULES.register("multistep")
+def multistep_schedule(step: int, schedule: LrFactor) -> float:
+    """Multiplied by ``decay`` at each of ``milestones`` (steps)."""
+    return schedule.decay ** sum(step >= m for m in schedule.milestones)
+
+
+@SCHEDULES.register("cosine")
+def cosine_schedule(step: int, schedule: LrFactor) -> float:
+    """Half a cosine from 1 to ``min_lr_ratio`` between the end of warm-up and ``max_steps``."""
+    span = max(1, schedule.max_steps - schedule.warmup_steps)
+    progress = min(1.0, (step - schedule.warmup_steps) / span)
+    cosine = 0.5 * (1 + math.cos(math.pi * progress))
+    return schedule.min_lr_ratio + (1 - schedule.min_lr_ratio) * cosine
+
+
+class LrFactor:
+    """Learning-rate multiplier of step ``t``: linear warm-up, then the named schedule.
+
+    ``LambdaLR`` checkpoints this object's attributes, so they stay plain values (the schedule
+    is looked up by name at each call, never stored): checkpoints load with ``weights_only``.
+    """
+
+    def __init__(self, cfg: OptimConfig, max_steps: int) -> None:
+        SCHEDULES.get(cfg.scheduler)  # an unknown name fails here, not at the first step
+        self.scheduler = cfg.scheduler
+        self.warmup_steps = cfg.warmup_steps
+        self.warmup_start = cfg.warmup_start
+        self.milestones = tuple(cfg.milestones)
+        self.decay = cfg.decay
+        self.min_lr_ratio = cfg.min_lr_ratio
+        self.max_steps = max_steps
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup_steps:
+            return self.warmup_start + (1 - self.warmup_start) * step / self.warmup_steps
+        return SCHEDULES.get(self.scheduler)(step, self)
+
+
+def build_schedule(
+    cfg: OptimConfig, optimizer: torch.optim.Optimizer, max_steps: int
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """``optimizer``'s learning rate over ``max_steps`` steps: warm-up, then ``cfg.scheduler``."""
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, LrFactor(cfg, max_steps))
