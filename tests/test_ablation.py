@@ -3,22 +3,28 @@ import json
 import math
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import pytest
 import torch
+from fixtures.eval_datasets import write_fixture
+from fixtures.train_datasets import write_nyu_raw
 
 from gp2.data.synthetic import render_scene
 from gp2.evaluation.planarity import planarity_error, plane_fits
+from gp2.evaluation.plot import line_plot
+from gp2.experiments import ablation
+from gp2.structures import Alignment
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def _load_script():
+    """The command line, loaded as a module (scripts/ is not a package)."""
     if "ablation_uts_ratio" in sys.modules:
         return sys.modules["ablation_uts_ratio"]
-    sys.path.insert(0, str(SCRIPTS))
     spec = importlib.util.spec_from_file_location(
         "ablation_uts_ratio", SCRIPTS / "ablation_uts_ratio.py"
     )
@@ -61,9 +67,8 @@ def test_a_disparity_shift_keeps_planes_planar_but_turns_them():
 
 
 def test_plan_runs_covers_every_method_and_the_domain_shift():
-    module = _load_script()
-    budget = module.QUICK
-    runs = module.plan_runs(budget, {"name": "synthetic"}, {"name": "synthetic", "root": "x"})
+    budget = ablation.QUICK
+    runs = ablation.plan_runs(budget, {"name": "synthetic"}, {"name": "synthetic", "root": "x"})
     names = [r.name for r in runs]
     for r in budget.ratios:
         assert f"gp2_r{r:g}" in names and f"uts_only_r{r:g}" in names
@@ -74,8 +79,6 @@ def test_plan_runs_covers_every_method_and_the_domain_shift():
 
 
 def test_claim_checks_use_the_issue_thresholds():
-    module = _load_script()
-
     def result(delta):
         return {"metrics": {"all": {"delta1_err": delta}}}
 
@@ -86,7 +89,7 @@ def test_claim_checks_use_the_issue_thresholds():
         "gp2_r1": result(0.08),
         "utss_only": result(0.49),
     }
-    checks = {c["claim"]: c["passed"] for c in module.claim_checks(results, (0.2, 1.0))}
+    checks = {c["claim"]: c["passed"] for c in ablation.claim_checks(results, (0.2, 1.0))}
     assert list(checks.values()) == [True, False, True, True]  # 0.49 < 5 x 0.10 fails
 
 
@@ -123,8 +126,6 @@ def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
 
 @pytest.mark.parametrize("log_x", [True, False])
 def test_line_plot_writes_a_png(tmp_path, log_x):
-    from gp2.evaluation.plot import line_plot
-
     path = line_plot(
         tmp_path / "p.png", {"a": ([0.1, 1.0], [0.3, 0.1]), "b": ([0.1, 1.0], [None, 0.2])},
         title="t", xlabel="x", ylabel="y", log_x=log_x, hlines={"ref": 0.25},
@@ -134,9 +135,6 @@ def test_line_plot_writes_a_png(tmp_path, log_x):
 
 
 def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
-    from fixtures.eval_datasets import write_fixture
-    from fixtures.train_datasets import write_nyu_raw
-
     module = _load_script()
     write_nyu_raw(tmp_path / "nyu_raw", num=4)
     write_fixture("nyu", tmp_path / "nyu", num=2)
@@ -153,3 +151,25 @@ def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
     nyu = report["runs"]["gp2_r0.5"]["metrics"]["nyu"]
     assert nyu["num_samples"] == 2 and math.isfinite(nyu["delta1_err"])
     assert nyu["planarity"] is None  # NYU has no plane ids
+
+
+def test_planarity_hook_scores_the_scale_aligned_prediction_on_true_planes():
+    depth, k, plane_id, valid, normals = _scene()
+    sample = {"intrinsics": k, "plane_id": plane_id[None], "normals": normals}
+    # duck-typed ScoredSample: what the evaluator hands a row hook
+    scored = SimpleNamespace(
+        sample=sample,
+        valid=valid[None, None],
+        aligned={Alignment.SCALE: 2.5 * depth[None, None], Alignment.SCALE_SHIFT: None},
+    )
+    row = ablation.planarity_hook(scored)
+    assert set(row) == {"scale_planarity", "scale_normal_err_deg"}
+    assert row["scale_planarity"] < 1e-4 and row["scale_normal_err_deg"] < 0.1
+    bent = torch.where(valid, 1.0 / (1.0 / depth.clamp(min=1e-6) + 0.3), 0.0)
+    scored.aligned[Alignment.SCALE] = bent[None, None]
+    assert ablation.planarity_hook(scored)["scale_normal_err_deg"] > 5.0
+    del sample["plane_id"]  # e.g. NYU: nothing to score, but the same columns
+    assert ablation.planarity_hook(scored) == {
+        "scale_planarity": None,
+        "scale_normal_err_deg": None,
+    }
