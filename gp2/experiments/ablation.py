@@ -29,7 +29,7 @@ from gp2.evaluation.protocols import protocol_for
 from gp2.evaluation.report import side_by_side, write_json, write_png
 from gp2.evaluation.scoring import ScoredSample
 from gp2.models import load_model
-from gp2.structures import Alignment
+from gp2.structures import Alignment, Sample
 
 BASE_CONFIG = "ablation_synthetic_uts_ratio"
 # point_rel is left out: with the true intrinsics it equals rel exactly.
@@ -342,7 +342,7 @@ def point_cloud_pictures(
     ]
 
 
-def scene_picture(out: Path, index: int, sample: dict[str, Any], aligned: dict[str, Any]) -> Path:
+def scene_picture(out: Path, index: int, sample: Sample, aligned: dict[str, Any]) -> Path:
     """Scene ``index``: PLY files and a PNG of ground truth | each ``(depth, valid)`` of
     ``aligned`` as point clouds, framed on the ground truth's points."""
     image = sample["image"].permute(1, 2, 0).numpy()
