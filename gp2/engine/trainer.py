@@ -45,7 +45,7 @@ from gp2.engine.precision import Precision
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.report import depth_triptych_rows
 from gp2.geometry import disparity_to_depth, log_depth_to_depth
-from gp2.losses import build_loss, reduce_batch
+from gp2.losses import build_loss
 from gp2.models import build_model
 from gp2.structures import Alignment, Batch, TargetKind
 
@@ -102,6 +102,8 @@ class Trainer:
         with _config_key("loss.name"):
             options = {"min_valid": cfg.loss.min_valid, **cfg.loss.options}
             self.loss_fn = build_loss(cfg.loss.name, **options)
+        # The built loss owns min_valid: images it switched off do not count in the batch mean.
+        self._reduce = self.loss_fn.reduce
         self.optimizer = build_optimizer(cfg.optim, self.model)
         self.scheduler = build_schedule(cfg.optim, self.optimizer, cfg.train.max_steps)
         self.precision = Precision(cfg.train.precision, self.device.type)
@@ -243,10 +245,7 @@ class Trainer:
         return {"scalars": values, "per_image": per_image.detach(), "log_depth": log_depth.detach()}
 
     def _batch_mean(self, per_image: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        # INTEGRATION POINT (the one reduction call site): min_valid belongs to the built loss;
-        # once build_loss's result carries it, this becomes the losses room's single reduction
-        # API and cfg.loss.min_valid is read only where the loss is built, above.
-        return reduce_batch(per_image, mask, min_valid=self.cfg.loss.min_valid)
+        return self._reduce(per_image, mask)
 
     def _to_device(self, batch: Batch) -> tuple[torch.Tensor, ...]:
         image = batch["image"].to(self.device, non_blocking=True)
