@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from gp2.data import build_dataset
+from gp2.data.adapters import synthetic as synthetic_adapter
 from gp2.data.adapters.synthetic import SyntheticDataset
 from gp2.data.synthetic import (
     FAR_M,
@@ -240,3 +241,24 @@ def test_stereo_source_without_right_views_is_refused(tmp_path):
     _make_synthetic()(tmp_path, num=1, size=(16, 16), progress=False)
     with pytest.raises(ValueError, match="--stereo"):
         build_dataset("synthetic", tmp_path, "train", supervision="utss", utss_source="stereo")
+
+
+def test_render_cache_serves_the_same_samples_and_renders_each_scene_once(monkeypatch):
+    options = dict(num=6, size=(24, 24), seed=0, kinds=["indoor"], preset="simple")
+    fresh = build_dataset("synthetic", None, "train", uts_ratio=0.5, **options)
+    cached = build_dataset("synthetic", None, "train", uts_ratio=0.5, cache=True, **options)
+    calls = []
+    real = synthetic_adapter.render_row
+    monkeypatch.setattr(
+        synthetic_adapter, "render_row", lambda row, *a: calls.append(row["id"]) or real(row, *a)
+    )
+    for draw in range(3):  # each draw converts UTS/UTSS anew: same rng, same targets
+        rng_fresh, rng_cached = np.random.default_rng(draw), np.random.default_rng(draw)
+        for i in range(len(fresh)):
+            a, b = fresh.get(i, rng_fresh), cached.get(i, rng_cached)
+            for key in ("image", "target", "mask", "intrinsics", "plane_id"):
+                assert torch.equal(a[key], b[key]), (draw, i, key)
+            b["target"].fill_(-1.0)  # a caller mutating its sample must not reach the cache
+    # The uncached set renders at every draw; the cached one once per scene.
+    assert len(calls) == 3 * len(fresh) + len(cached)
+    assert sorted(set(calls)) == sorted(row["id"] for row in cached.rows)

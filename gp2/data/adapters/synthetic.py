@@ -47,6 +47,12 @@ def _canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
 
 
+def _copied(views: RawSample) -> RawSample:
+    # Cached arrays are handed out as copies: a caller mutating its sample must not change the
+    # scene the next draw of the same index sees.
+    return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in views.items()}
+
+
 @DATASETS.register("synthetic")
 class SyntheticDataset(DepthDataset):
     """Procedural scenes (see the module docstring).
@@ -61,6 +67,9 @@ class SyntheticDataset(DepthDataset):
         preset, scene: scene diversity (``gp2.data.synthetic.SceneConfig`` preset + overrides).
         stereo: keyword arguments of ``gp2.data.stereo.disparity_from_stereo``.
         geometry: add ``normals`` and ``plane_id`` to samples.
+        cache: keep each procedural render in memory after its first use. A CPU run that draws
+            every scene several times then renders each once instead of once per draw (the
+            random UTS/UTSS conversion is still drawn anew each time, after the cache).
     """
 
     name = "synthetic"
@@ -83,12 +92,14 @@ class SyntheticDataset(DepthDataset):
         scene: dict[str, Any] | None = None,
         stereo: dict[str, Any] | None = None,
         geometry: bool = True,
+        cache: bool = False,
         **options: Any,
     ) -> None:
         if utss_source not in UTSS_SOURCES:
             raise ValueError(f"utss_source must be one of {UTSS_SOURCES}, got {utss_source!r}")
         self.utss_source, self.stereo_params, self.geometry = utss_source, stereo or {}, geometry
         self.num_requested = num
+        self._renders: dict[tuple[str, bool], RawSample] | None = {} if cache else None
         self.settings = {
             "size": None if size is None else tuple(int(v) for v in size),
             "seed": seed,
@@ -177,8 +188,14 @@ class SyntheticDataset(DepthDataset):
     def render(self, row: dict[str, str], need_right: bool) -> RawSample:
         """The scene of ``row`` rendered (a stereo pair when ``need_right``), images quantised
         to 8 bits as on disk."""
+        key = (row["id"], need_right)
+        if self._renders is not None and key in self._renders:
+            return _copied(self._renders[key])
         size, baseline = self.settings["size"], self.settings["baseline"]
-        return render_row(row, size, self.scene_config, baseline, need_right)
+        views = render_row(row, size, self.scene_config, baseline, need_right)
+        if self._renders is not None:
+            self._renders[key] = _copied(views)
+        return views
 
     def read_views(self, row: dict[str, str], need_right: bool) -> RawSample:
         """Numpy views of one sample: image, depth, mask, intrinsics, normals [H,W,3], plane_id,
