@@ -16,6 +16,7 @@ from torch import nn
 
 from gp2.models.backbones import STEM, ConvEncoder, TimmTaps
 from gp2.models.lrn import DepthModel, LRNDecoder
+from gp2.models.unet import UNetDecoder, UNetEncoder
 from gp2.registry import MODELS
 
 # The official GP² levels (docs/design.md §5, §10): timm block indices or the stem.
@@ -80,6 +81,15 @@ def tiny_lrn(pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
     """A few thousand parameters, for tests: forward + backward in milliseconds."""
     _no_weights("tiny_lrn", pretrained)
     return _create_lrn(ConvEncoder(widths=(4, 4, 8, 8, 8), depths=(0, 0, 0, 0, 0)), num_stages)
+
+
+@MODELS.register("unet_small")
+def unet_small(pretrained: str | None = None) -> DepthModel:
+    """0.88 M-param U-Net, levels [16,32,48,64,96,128] at strides 1..32 (random init): learns
+    room geometry fastest per CPU-second at 32x32 (issue #12; gp2/models/unet.py says why)."""
+    _no_weights("unet_small", pretrained)
+    widths = (16, 32, 48, 64, 96, 128)
+    return DepthModel(UNetEncoder(widths, depth=2), UNetDecoder(widths, depth=1))
 
 
 def _no_weights(name: str, pretrained: str | None) -> None:
