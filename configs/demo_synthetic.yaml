@@ -1,49 +1,66 @@
-# The embedded default: GP² on procedural synthetic scenes (no download), sized for a laptop CPU.
-# Simple rooms (indoor, 0-2 objects, 55-70 deg FOV) at 64x64, small_lrn, 1500 steps x 12 per run.
-# Training data: each scene is served as UTS (depth x unknown scale, ~20 %) or UTSS (disparity
-# a/d + b with unknown a, b, ~80 %). After training, a UTSS-only model is trained the same way
-# (only the loss changes) and both are scored scale-only on 100 held-out scenes: the UTSS-only
-# model never learns the disparity shift, so its depth up to scale is worse (README: figures).
-# Harder, more varied scenes need far more steps than a CPU demo has (docs/results.md).
+# The embedded default: GP² against UTSS-only on procedural rooms (no download), on a 2-core CPU.
+# A regime where the model learns room structure within minutes (issue #12, docs/results.md
+# "frontier"): unet_small (0.88 M, ReLU decoder, full-resolution skip) at 32x32, 20 000 simple
+# indoor scenes rendered once into memory, 7000 steps x 12, AdamW 3e-3 with warm-up + cosine.
+# Each scene is served as UTS (depth x unknown scale, 20 %) or UTSS (disparity a/d + b with
+# unknown a, b, 80 %). The UTSS-only baseline trains the same way (only the loss changes), in a
+# second process beside the first (one core each), and both are scored on 100 held-out scenes.
 #   python scripts/train.py --config demo_synthetic
-_base_: [base/default.yaml, base/lrn_recipe.yaml]
+_base_: [base/default.yaml]
 model:
-  name: small_lrn
+  name: unet_small
 data:
   roots: {synthetic: null}        # rendered procedurally, nothing on disk
   train:
     - name: synthetic
       options:
-        num: 2000
-        size: [64, 64]
+        num: 20000
+        size: [32, 32]
         seed: 0
         kinds: [indoor]
         preset: simple
         uts_ratio: 0.2
         geometry: false
-  crop_size: [64, 64]
-  num_workers: 1                  # renders the next batch while the main process trains
-  transform: {scale_jitter: [1.0, 1.0]}
+        cache: true               # each scene rendered once, then served from memory
+  crop_size: [32, 32]
+  hflip: 0.5
+  num_workers: 0                  # the two runs use the two cores; rendering is cached
+  transform: {scale_jitter: [1.0, 1.0], color_jitter: 0.0}
+optim:
+  name: adamw
+  lr: 3.0e-3
+  weight_decay: 1.0e-4
+  grad_clip: 1.0
+  scheduler: cosine
+  warmup_steps: 700
+  warmup_start: 0.04
+  min_lr_ratio: 0.0
 train:
-  max_steps: 1500
+  max_steps: 7000
   batch_size: 12
-  num_threads: 1                  # one core trains, one renders; oversubscribing 2 cores is slower
+  num_threads: 1
   run_dir: runs/demo_synthetic
-  log_every: 25
-  image_every: 500
-  save_every: 500
+  log_every: 100
+  image_every: 3500
+  save_every: 3500
   keep_last: 1
 eval:
-  short_side: 64
+  short_side: 32
   sets:
     - name: synthetic
       split: test
       protocol: synthetic
       options:
         num: 100
-        size: [64, 64]
+        size: [32, 32]
         seed: 0
         kinds: [indoor]
         preset: simple
 demo:
   compare: [utss_only]
+  parallel: true                  # both runs at once, one core each
+  max_scale_delta1_err: 0.08      # issue #12's targets, checked as PASS/FAIL lines
+  max_affine_delta1_err: 0.05
+  min_shift_err_ratio: 5.0
+  seed_spread: docs/results/ablation_quick.json
+  seed_cells: {gp2: gp2_r0.2, utss_only: utss_only}

@@ -43,7 +43,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"))
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--preset", help="scene diversity preset (default, hard)")
-    parser.add_argument("--model", default="small_lrn")
+    parser.add_argument("--model", default="unet_small")
+    parser.add_argument("--seeds", help="training seeds per cell, comma-separated (0,1,2)")
+    parser.add_argument("--workers", type=int, help="runs trained at once (one process each)")
     parser.add_argument("--no-domain-shift", action="store_true")
     parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
     parser.add_argument("--rescore", action="store_true", help="re-score finished runs")
@@ -65,6 +67,8 @@ def budget_from_args(args: argparse.Namespace) -> Budget:
         "size": tuple(args.size) if args.size else None,
         "batch_size": args.batch_size,
         "preset": args.preset,
+        "seeds": tuple(int(v) for v in args.seeds.split(",")) if args.seeds else None,
+        "workers": args.workers,
     }
     budget = dataclasses.replace(budget, **{k: v for k, v in changes.items() if v is not None})
     if args.no_domain_shift or args.train_dataset != "synthetic":
@@ -77,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     budget = budget_from_args(args)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.train_dataset == "synthetic":
-        data = synthetic_data(args.out, budget)
+        data = synthetic_data(budget)
     else:
         data = dataset_data(args.train_dataset, args.train_root, args.test_dataset, args.test_root)
     report = run_ablation(

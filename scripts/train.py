@@ -14,7 +14,7 @@ import sys
 from gp2.config import ConfigError, load_config
 from gp2.engine import distributed
 from gp2.engine.trainer import TrainingError
-from gp2.experiments.demo import format_results, run_experiment
+from gp2.experiments.demo import demo_config, format_results, run_experiment
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,14 +23,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", help="dotted key=value, e.g. train.max_steps=200")
     args = parser.parse_args(argv)
     try:
-        results = run_experiment(load_config(args.config, args.overrides))
+        cfg = load_config(args.config, args.overrides)
+        results = run_experiment(cfg)
     except (ConfigError, TrainingError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     finally:
         distributed.cleanup()
     if distributed.is_main_process() and any(r["metrics"] for r in results.values()):
-        print(format_results(results))
+        print(format_results(results, demo_config(cfg)))
     return 0
 
 

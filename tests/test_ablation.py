@@ -78,19 +78,50 @@ def test_plan_runs_covers_every_method_and_the_domain_shift():
     assert len(next(r for r in runs if r.name == "shift_gp2").datasets) == 2
 
 
-def test_claim_checks_use_the_issue_thresholds():
-    def result(delta):
-        return {"metrics": {"all": {"delta1_err": delta}}}
+def _cell(delta, std=0.0, shift=None, n=3):
+    metrics = {"delta1_err": {"mean": delta, "std": std, "n": n}}
+    if shift is not None:
+        metrics["disparity_shift_err"] = {"mean": shift, "std": 0.0, "n": n}
+    return {"metrics": {"all": metrics}}
 
+
+def test_claim_checks_use_the_issue_thresholds_on_seed_means():
     results = {
-        "gp2_r0.2": result(0.10),
-        "uts_only_r0.2": result(0.20),
-        "uts_only_r1": result(0.081),
-        "gp2_r1": result(0.08),
-        "utss_only": result(0.49),
+        "gp2_r0.2": _cell(0.10, 0.01, shift=0.1),
+        "uts_only_r0.2": _cell(0.20, 0.01),
+        "uts_only_r1": _cell(0.081, 0.01),
+        "gp2_r1": _cell(0.08),
+        "utss_only": _cell(0.49, shift=0.49),
     }
-    checks = {c["claim"]: c["passed"] for c in ablation.claim_checks(results, (0.2, 1.0))}
-    assert list(checks.values()) == [True, False, True, True]  # 0.49 < 5 x 0.10 fails
+    checks = ablation.claim_checks(results, (0.2, 1.0))
+    assert [c["passed"] for c in checks] == [True, False, True, True]  # 0.49 < 5 x 0.10 fails
+    assert "delta1 ratio 4.90x" in checks[1]["detail"] and checks[1]["split"] == "all"
+
+
+def test_a_difference_inside_two_standard_errors_is_not_a_win():
+    # Means 0.10 vs 0.12, std 0.02 over 3 seeds: SE of the difference 0.0163, 2 SE = 0.0327.
+    results = {
+        "gp2_r0.2": _cell(0.10, 0.02, shift=0.1),
+        "uts_only_r0.2": _cell(0.12, 0.02),
+        "uts_only_r1": _cell(0.11, 0.02),
+        "utss_only": _cell(0.5, shift=0.6),
+    }
+
+    def passed(claim: str) -> bool:
+        checks = ablation.claim_checks(results, (0.2, 1.0))
+        return next(c["passed"] for c in checks if c["claim"].startswith(claim))
+
+    assert passed("GP² beats") is False and passed("regime") is False
+    results["uts_only_r0.2"] = _cell(0.134, 0.02)  # 0.034 > 2 SE now
+    assert passed("GP² beats") is True
+    assert passed("regime") is False  # 0.134 -> 0.11: 0.024 is inside 2 SE
+
+
+def test_seed_stats_are_mean_and_sample_std_of_the_finite_values():
+    stats = ablation.seed_stats([1.0, 2.0, None, 3.0])
+    assert stats["mean"] == 2.0 and stats["std"] == 1.0 and stats["n"] == 3
+    assert ablation.seed_stats([None])["mean"] is None
+    assert ablation.seed_stats([0.5])["std"] == 0.0
 
 
 def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
@@ -99,29 +130,31 @@ def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
     argv = [
         "--out", str(out), "--ratios", "0.5", "1.0", "--steps", "2", "--num-train", "8",
         "--num-test", "2", "--size", "64", "64", "--model", "tiny_lrn", "--no-domain-shift",
-        "--pictures", "1", "train.progress=false", "train.batch_size=4",
+        "--pictures", "1", "--seeds", "0,1", "train.batch_size=4",
     ]  # fmt: skip
     assert module.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
-    assert set(report["runs"]) == {
+    assert set(report["cells"]) == {
         "gp2_r0.5",
         "uts_only_r0.5",
         "gp2_r1",
         "uts_only_r1",
         "utss_only",
     }
-    for run in report["runs"].values():
-        assert run["steps"] == 2
-        assert math.isfinite(run["metrics"]["all"]["delta1_err"])
-        assert run["metrics"]["indoor"]["num_samples"] == 2
+    for run in report["cells"].values():
+        assert run["steps"] == 2 and run["seeds"] == [0, 1]
+        delta = run["metrics"]["all"]["delta1_err"]
+        assert delta["n"] == 2 and math.isfinite(delta["mean"]) and len(delta["values"]) == 2
+    # Different seeds train different models: their scores differ.
+    assert len(set(report["cells"]["gp2_r1"]["metrics"]["all"]["delta1_err"]["values"])) == 2
     figure = cv2.imread(str(out / "uts_ratio.png"))
     assert figure is not None and figure.shape[0] > 100
     assert (out / "pointclouds" / "scene0_pointclouds.png").is_file()
     assert (out / "pointclouds" / "scene0_ground_truth.ply").is_file()
     # A second invocation reuses every finished run instead of retraining.
-    before = (out / "gp2_r0.5" / "result.json").stat().st_mtime_ns
+    before = (out / "gp2_r0.5" / "seed1" / "result.json").stat().st_mtime_ns
     assert module.main(argv) == 0
-    assert (out / "gp2_r0.5" / "result.json").stat().st_mtime_ns == before
+    assert (out / "gp2_r0.5" / "seed1" / "result.json").stat().st_mtime_ns == before
 
 
 @pytest.mark.parametrize("log_x", [True, False])
@@ -143,14 +176,14 @@ def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
         "--out", str(out), "--ratios", "0.5", "1.0", "--steps", "1", "--size", "64", "96",
         "--model", "tiny_lrn", "--pictures", "0", "--train-dataset", "nyu_raw",
         "--train-root", str(tmp_path / "nyu_raw"), "--test-dataset", "nyu",
-        "--test-root", str(tmp_path / "nyu"), "train.progress=false", "train.batch_size=2",
+        "--test-root", str(tmp_path / "nyu"), "--seeds", "0", "train.batch_size=2",
     ]  # fmt: skip
     assert module.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
     assert report["primary_test_set"] == "all"
-    nyu = report["runs"]["gp2_r0.5"]["metrics"]["nyu"]
-    assert nyu["num_samples"] == 2 and math.isfinite(nyu["delta1_err"])
-    assert nyu["planarity"] is None  # NYU has no plane ids
+    nyu = report["cells"]["gp2_r0.5"]["metrics"]["nyu"]
+    assert nyu["delta1_err"]["n"] == 1 and math.isfinite(nyu["delta1_err"]["mean"])
+    assert nyu["planarity"]["mean"] is None  # NYU has no plane ids
 
 
 def test_planarity_hook_scores_the_scale_aligned_prediction_on_true_planes():

@@ -9,6 +9,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +21,6 @@ from torch.utils.data import Dataset
 
 from gp2.config import Config, from_dict, load_config, to_dict
 from gp2.data import build_dataset
-from gp2.data.synthetic import make_synthetic
 from gp2.engine.trainer import Trainer
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.metrics import mean_over_images
@@ -48,13 +50,17 @@ class Budget:
     batch_size: int
     preset: str
     domain_shift: bool
+    seeds: tuple[int, ...] = (0, 1, 2)
+    workers: int = 2
     domain_ratio: float = 0.2
 
 
-# Sized for the 2-core CPU: FULL ~13 runs x ~3.5 min, QUICK 5 runs x ~1.2 min (docs/results.md
-# says how these were chosen and what regime they reach).
-FULL = Budget((0.05, 0.1, 0.2, 0.5, 1.0), 1000, 1000, 60, (64, 64), 12, "simple", True)
-QUICK = Budget((0.2, 1.0), 400, 600, 40, (64, 64), 12, "simple", False)
+# Sized for the 2-core CPU with the demo's recipe (unet_small at 32 px, docs/results.md), two
+# trainings at a time at ~65 ms per step each: FULL is 10 cells (4 ratios x 2 methods,
+# UTSS-only, the domain shift) x 3 seeds = 30 runs of 4000 steps (~75 min); QUICK is 5 cells x 3
+# seeds = 15 runs of 600 steps (~7 min), a smoke test of the machinery rather than the regime.
+FULL = Budget((0.1, 0.2, 0.5, 1.0), 4000, 20000, 100, (32, 32), 12, "simple", True)
+QUICK = Budget((0.2, 1.0), 600, 4000, 60, (32, 32), 12, "simple", False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,38 +77,14 @@ class RunSpec:
 # --- data ----------------------------------------------------------------------------------
 
 
-def prepare_synthetic(out: Path, budget: Budget) -> dict[str, Path]:
-    """Render the training and test scenes once (kept between invocations).
-
-    The UTS-ratio runs train on indoor scenes; the domain-shift runs add a UTSS set of indoor
-    and outdoor scenes. Test scenes of both kinds score every run.
-    """
-    h, w = budget.size
-    tag = f"{budget.preset}_{h}x{w}"
-    both = ("indoor", "outdoor")
-    n_train, n_test = budget.num_train, budget.num_test
-    folders = {
-        "train": (out / f"data_{tag}_indoor_n{n_train}", "train", n_train, 0, ("indoor",)),
-        "test_indoor": (out / f"data_{tag}_test_indoor_n{n_test}", "test", n_test, 1, ("indoor",)),
-        "test_outdoor": (
-            out / f"data_{tag}_test_outdoor_n{n_test}",
-            "test",
-            n_test,
-            2,
-            ("outdoor",),
-        ),
-    }
-    if budget.domain_shift:
-        folders["train_mixed"] = (
-            out / f"data_{tag}_mixed_n{budget.num_train}", "train", budget.num_train, 3, both
-        )  # fmt: skip
-    for folder, split, num, seed, kinds in folders.values():
-        if not (folder / "data_manifests" / "synthetic" / f"{split}.txt").is_file():
-            make_synthetic(
-                folder, num, budget.size, seed=seed, kinds=kinds, split=split,
-                preset=budget.preset,
-            )  # fmt: skip
-    return {key: value[0] for key, value in folders.items()}
+def synthetic_entry(budget: Budget, split: str, num: int, seed: int, kinds: tuple[str, ...]):
+    """A procedural ``data.train`` entry (or eval set entry): scenes rendered once per process
+    and kept in memory (``cache``), so no files are written."""
+    options = {
+        "num": num, "size": list(budget.size), "seed": seed, "kinds": list(kinds),
+        "preset": budget.preset, "geometry": split != "train", "cache": split == "train",
+    }  # fmt: skip
+    return {"name": "synthetic", "split": split, "options": options}
 
 
 def plan_runs(budget: Budget, train: dict[str, Any], mixed: dict[str, Any] | None) -> list[RunSpec]:
@@ -125,7 +107,9 @@ def plan_runs(budget: Budget, train: dict[str, Any], mixed: dict[str, Any] | Non
     if mixed is not None:
         r = budget.domain_ratio
         uts_indoor = entry(train, uts_ratio=r, part="uts")
-        utss_mixed = entry(mixed, supervision="utss")
+        # Weights proportional to the parts' sizes: each scene is drawn equally often, so the UTS
+        # part is r x num_train of (1 + r) x num_train draws, not half of them.
+        utss_mixed = {**entry(mixed, supervision="utss"), "weight": 1.0 / r}
         runs.append(RunSpec("shift_gp2", "gp2", r, "gp2", (uts_indoor, utss_mixed)))
         runs.append(RunSpec("shift_uts_only", "uts_only", r, "uts_only", (uts_indoor,)))
     return runs
@@ -135,9 +119,10 @@ def plan_runs(budget: Budget, train: dict[str, Any], mixed: dict[str, Any] | Non
 
 
 def run_config(
-    spec: RunSpec, out: Path, budget: Budget, model: str, overrides: list[str]
+    spec: RunSpec, out: Path, budget: Budget, model: str, overrides: list[str], seed: int = 0
 ) -> Config:
-    """The validated config of ``spec``: the base config with this run's data, loss and budget."""
+    """The validated config of ``spec`` trained with ``seed``: the base config with this run's
+    data, loss and budget, in ``out/<run>/seed<seed>``; warm-up is a tenth of the steps."""
     tree = to_dict(load_config(BASE_CONFIG, overrides))
     tree["data"]["train"] = [dict(d) for d in spec.datasets]
     tree["data"]["crop_size"] = list(budget.size)
@@ -146,8 +131,12 @@ def run_config(
         tree["data"]["transform"]["resize_shorter"] = min(budget.size)
     tree["loss"]["name"] = spec.loss
     tree["model"]["name"] = model
+    tree["optim"]["warmup_steps"] = budget.steps // 10
     tree["train"].update(
-        max_steps=budget.steps, batch_size=budget.batch_size, run_dir=str(out / spec.name)
+        max_steps=budget.steps,
+        batch_size=budget.batch_size,
+        seed=seed,
+        run_dir=str(out / spec.name / f"seed{seed}"),
     )
     return from_dict(tree)
 
@@ -196,6 +185,8 @@ def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
     ``delta1_err`` is what the unknown disparity shift costs."""
     columns = {metric: f"{Alignment.SCALE.value}_{metric}" for metric in REPORTED}
     columns["structure_delta1_err"] = f"{Alignment.SCALE_SHIFT.value}_delta1_err"
+    columns["disparity_shift_err"] = "disparity_shift_err"
+    columns["right_angle_err_deg"] = "scale_right_angle_err_deg"
     summary = {}
     for name, column in columns.items():
         pairs = [(r[column], r["num_valid"]) for r in rows if r.get(column) is not None]
@@ -221,6 +212,7 @@ def train_and_score(
             result["metrics"] = evaluate_run(run_dir, test_sets, short_side)
             write_json(result_path, result)
         return result
+    start = time.perf_counter()
     fit = Trainer(cfg).fit()
     if fit["interrupted"]:
         raise SystemExit(f"{spec.name} interrupted at step {fit['step']}; re-run to resume")
@@ -228,63 +220,153 @@ def train_and_score(
         "name": spec.name,
         "method": spec.method,
         "ratio": spec.ratio,
+        "seed": cfg.train.seed,
         "steps": fit["step"],
         "samples_per_s": fit["samples_per_s"],
         "metrics": evaluate_run(run_dir, test_sets, short_side),
+        "seconds": time.perf_counter() - start,
     }
     write_json(result_path, result)
     return result
 
 
+def build_eval_set(entry: dict[str, Any]) -> Dataset:
+    """A test set from its ``{"name", "split", "root", "options"}`` entry."""
+    return build_dataset(entry["name"], entry.get("root"), entry["split"], **entry["options"])
+
+
+def _job(spec: RunSpec, cfg: Config, test_specs: dict[str, dict], short_side: int, rescore: bool):
+    """One (run, seed) in a worker process; its test sets are built there from their entries."""
+    test_sets = {name: build_eval_set(entry) for name, entry in test_specs.items()}
+    return train_and_score(spec, cfg, test_sets, short_side, rescore)
+
+
+def train_all(
+    runs: list[RunSpec], data: Data, out: Path, budget: Budget, model: str, **options: Any
+) -> dict[str, dict]:
+    """Train and score every run once per seed, ``budget.workers`` at a time (one process
+    each), and summarise each cell over its seeds. A run whose loss and mixture equal an
+    earlier run's shares its result. ``options``: ``overrides``, ``rescore``."""
+    trained: dict[str, str] = {}  # what a run trains on (loss + mixture) -> the run that did
+    jobs, aliases = [], {}
+    for spec in runs:
+        recipe = json.dumps([spec.loss, spec.datasets], sort_keys=True)
+        if recipe in trained:  # e.g. shift_uts_only trains exactly what uts_only_r0.2 does
+            aliases[spec.name] = trained[recipe]
+            continue
+        trained[recipe] = spec.name
+        for seed in budget.seeds:
+            cfg = run_config(spec, out, budget, model, options.get("overrides", []), seed)
+            jobs.append((spec, cfg))
+    args = (data.test_specs, min(budget.size), options.get("rescore", False))
+    context = multiprocessing.get_context("spawn")  # a forked OpenMP pool can hang a child
+    per_seed: dict[str, list[dict]] = {}
+    with ProcessPoolExecutor(budget.workers, mp_context=context) as pool:
+        futures = [(spec, pool.submit(_job, spec, cfg, *args)) for spec, cfg in jobs]
+        for i, (spec, future) in enumerate(futures, start=1):
+            result = future.result()
+            per_seed.setdefault(spec.name, []).append(result)
+            print(f"[{i}/{len(futures)}] {spec.name} seed {result['seed']}", flush=True)
+    results = {
+        spec.name: cell_summary(spec, per_seed[spec.name]) for spec in runs if spec.name in per_seed
+    }
+    for name, same in aliases.items():
+        results[name] = {**results[same], "name": name, "same_as": same}
+    return results
+
+
+def cell_summary(spec: RunSpec, seeds: list[dict]) -> dict[str, Any]:
+    """A cell over its seeds: ``metrics[split][metric]`` = {mean, std, n, values}, std the
+    sample std over seeds (ddof 1; 0 for one seed)."""
+    metrics: dict[str, dict[str, dict[str, Any]]] = {}
+    for split, first in seeds[0]["metrics"].items():
+        metrics[split] = {
+            name: seed_stats([r["metrics"][split][name] for r in seeds])
+            for name in first
+            if name != "num_samples"
+        }
+    return {
+        "name": spec.name, "method": spec.method, "ratio": spec.ratio,
+        "seeds": [r["seed"] for r in seeds], "steps": seeds[0]["steps"],
+        "seconds": [r.get("seconds") for r in seeds], "metrics": metrics,
+    }  # fmt: skip
+
+
+def seed_stats(values: list[float | None]) -> dict[str, Any]:
+    """``{mean, std, n, values}`` over the finite values (mean and std None when none are)."""
+    finite = [float(v) for v in values if v is not None and math.isfinite(v)]
+    n = len(finite)
+    if n == 0:
+        return {"mean": None, "std": None, "n": 0, "values": values}
+    mean = sum(finite) / n
+    std = math.sqrt(sum((v - mean) ** 2 for v in finite) / (n - 1)) if n > 1 else 0.0
+    return {"mean": mean, "std": std, "n": n, "values": values}
+
+
 # --- the paper's claims --------------------------------------------------------------------
 
 
-def _delta(results: dict[str, dict], name: str, split: str = "all") -> float:
-    value = results.get(name, {}).get("metrics", {}).get(split, {}).get("delta1_err")
-    return math.nan if value is None else float(value)
+def _stat(results: dict[str, dict], name: str, split: str, metric: str = "delta1_err"):
+    """``(mean, standard error of the mean)`` of ``metric`` over a cell's seeds (NaN if absent)."""
+    stats = results.get(name, {}).get("metrics", {}).get(split, {}).get(metric) or {}
+    if stats.get("mean") is None:
+        return math.nan, math.nan
+    return float(stats["mean"]), float(stats["std"]) / math.sqrt(max(1, stats["n"]))
+
+
+def _beyond_noise(better: tuple[float, float], worse: tuple[float, float]) -> bool:
+    """``better`` is lower than ``worse`` by more than 2 standard errors of the difference."""
+    return worse[0] - better[0] > 2 * math.hypot(better[1], worse[1])
+
+
+def _pm(value: tuple[float, float]) -> str:
+    return f"{value[0]:.4f}±{value[1]:.4f}"
 
 
 def claim_checks(
     results: dict[str, dict], ratios: tuple[float, ...], split: str = "all"
 ) -> list[dict[str, Any]]:
-    """The paper's claims as checks on test set ``split`` (thresholds fixed by the issue)."""
+    """The paper's claims as checks on the seed means of test set ``split`` (thresholds fixed
+    by the issue); a "beats" or "improves" counts only beyond 2 standard errors."""
 
-    def delta(name: str) -> float:
-        return _delta(results, name, split)
+    def stat(name: str, metric: str = "delta1_err") -> tuple[float, float]:
+        return _stat(results, name, split, metric)
 
-    gp2_20, uts_100, utss = delta("gp2_r0.2"), delta("uts_only_r1"), delta("utss_only")
-    below = [r for r in ratios if r < 1.0]
-    wins = {r: (delta(f"gp2_r{r:g}"), delta(f"uts_only_r{r:g}")) for r in below}
-    uts_curve = [delta(f"uts_only_r{r:g}") for r in ratios]
+    gp2_20, uts_100, delta_utss = stat("gp2_r0.2"), stat("uts_only_r1"), stat("utss_only")
+    shift_gp2 = stat("gp2_r0.2", "disparity_shift_err")
+    shift_utss = stat("utss_only", "disparity_shift_err")
+    wins = {r: (stat(f"gp2_r{r:g}"), stat(f"uts_only_r{r:g}")) for r in ratios if r < 1.0}
+    uts_curve = [stat(f"uts_only_r{r:g}") for r in ratios]
     # (claim, passed, detail, the numbers it rests on): a check missing a run is left out.
     checks = [
         (
             "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
-            gp2_20 <= 1.25 * uts_100,
-            f"{gp2_20:.4f} vs 1.25 x {uts_100:.4f} = {1.25 * uts_100:.4f}",
-            [gp2_20, uts_100],
+            gp2_20[0] <= 1.25 * uts_100[0],
+            f"{_pm(gp2_20)} vs 1.25 x {_pm(uts_100)} = {1.25 * uts_100[0]:.4f}",
+            [gp2_20[0], uts_100[0]],
         ),
         (
-            "UTSS-only has at least 5x the delta1 error of GP² at 20 % UTS",
-            utss >= 5 * gp2_20,
-            f"{utss:.4f} vs 5 x {gp2_20:.4f} = {5 * gp2_20:.4f}",
-            [utss, gp2_20],
+            "UTSS-only has at least 5x the disparity-shift error of GP² at 20 % UTS",
+            shift_utss[0] >= 5 * shift_gp2[0],
+            f"{_pm(shift_utss)} vs 5 x {_pm(shift_gp2)} = {5 * shift_gp2[0]:.4f}; "
+            f"delta1 ratio {delta_utss[0] / gp2_20[0]:.2f}x",
+            [shift_utss[0], shift_gp2[0], delta_utss[0]],
         ),
         (
-            "GP² beats UTS-only at every UTS ratio below 1.0",
-            bool(wins) and all(g < u for g, u in wins.values()),
-            ", ".join(f"r={r:g}: {g:.4f} vs {u:.4f}" for r, (g, u) in wins.items()),
-            [v for pair in wins.values() for v in pair],
+            "GP² beats UTS-only at every UTS ratio below 1.0 (beyond 2 SE)",
+            bool(wins) and all(_beyond_noise(g, u) for g, u in wins.values()),
+            ", ".join(f"r={r:g}: {_pm(g)} vs {_pm(u)}" for r, (g, u) in wins.items()),
+            [v[0] for pair in wins.values() for v in pair],
         ),
         (
-            "regime: UTS-only improves with more UTS data (first vs last ratio)",
-            len(uts_curve) > 1 and uts_curve[0] > uts_curve[-1],
-            " -> ".join(f"{v:.4f}" for v in uts_curve),
-            uts_curve,
+            "regime: UTS-only improves with more UTS data (first vs last ratio, beyond 2 SE)",
+            len(uts_curve) > 1 and _beyond_noise(uts_curve[-1], uts_curve[0]),
+            " -> ".join(_pm(v) for v in uts_curve),
+            [v[0] for v in uts_curve],
         ),
     ]
     return [
-        {"claim": claim, "passed": passed, "detail": detail}
+        {"claim": claim, "split": split, "passed": passed, "detail": detail}
         for claim, passed, detail, values in checks
         if not any(math.isnan(v) for v in values)
     ]
@@ -299,15 +381,16 @@ def write_figure(
     """delta1 error vs UTS ratio, one line per method, UTSS-only as a dashed reference."""
 
     def curve(method: str) -> list[float]:
-        return [_delta(results, f"{method}_r{r:g}", split) for r in ratios]
+        return [_stat(results, f"{method}_r{r:g}", split)[0] for r in ratios]
 
     series = {
         "GP2 (all data)": (ratios, curve("gp2")),
         "UTS-only (UTS part)": (ratios, curve("uts_only")),
     }
-    hlines = {"UTSS-only": _delta(results, "utss_only", split)} if "utss_only" in results else {}
+    utss = _stat(results, "utss_only", split)[0]
+    hlines = {"UTSS-only": utss} if "utss_only" in results else {}
     return line_plot(
-        path, series, title=f"Scale-only delta1.25 error, held-out {split} scenes",
+        path, series, title=f"Scale-only delta1.25 error, seed means, held-out {split}",
         xlabel="share of UTS data (log scale)", ylabel="delta1 err", log_x=True,
         hlines={k: v for k, v in hlines.items() if math.isfinite(v)},
     )  # fmt: skip
@@ -373,49 +456,31 @@ class Data:
 
     train: dict[str, Any]  # the training set's data.train entry
     mixed: dict[str, Any] | None  # the domain-shift UTSS set (indoor + outdoor), if any
-    test_sets: dict[str, Dataset]
+    test_specs: dict[str, dict[str, Any]]  # name -> dataset entry, built where it is used
     synthetic: bool
 
+    @property
+    def test_sets(self) -> dict[str, Dataset]:
+        return {name: build_eval_set(entry) for name, entry in self.test_specs.items()}
 
-def synthetic_data(out: Path, budget: Budget) -> Data:
-    """Rendered scenes (kept in ``out`` between invocations); tested on indoor and outdoor."""
-    folders = prepare_synthetic(out, budget)
-    mixed = None
-    if budget.domain_shift:
-        mixed = {"name": "synthetic", "root": str(folders["train_mixed"])}
-    test_sets = {
-        kind: build_dataset("synthetic", folders[f"test_{kind}"], "test")
-        for kind in ("indoor", "outdoor")
+
+def synthetic_data(budget: Budget) -> Data:
+    """Procedural scenes with disjoint seeds: indoor training scenes, an indoor + outdoor UTSS
+    set for the domain shift, and indoor and outdoor test scenes."""
+    n_train, n_test = budget.num_train, budget.num_test
+    train = synthetic_entry(budget, "train", n_train, 0, ("indoor",))
+    mixed = synthetic_entry(budget, "train", n_train, 3, ("indoor", "outdoor"))
+    tests = {
+        kind: synthetic_entry(budget, "test", n_test, 1 + i, (kind,))
+        for i, kind in enumerate(("indoor", "outdoor"))
     }
-    return Data({"name": "synthetic", "root": str(folders["train"])}, mixed, test_sets, True)
+    return Data(train, mixed if budget.domain_shift else None, tests, True)
 
 
 def dataset_data(train: str, train_root: str | None, test: str, test_root: str | None) -> Data:
     """A real training set (e.g. NYU raw) and its test split."""
-    test_sets = {test: build_dataset(test, test_root, "test")}
-    return Data({"name": train, "root": train_root}, None, test_sets, False)
-
-
-def train_all(
-    runs: list[RunSpec], data: Data, out: Path, budget: Budget, model: str, **options: Any
-) -> dict[str, dict]:
-    """Train and score every run (printing its name); a run whose loss and mixture equal an
-    earlier run's shares its result. ``options``: ``overrides``, ``rescore``."""
-    results: dict[str, dict] = {}
-    trained: dict[str, str] = {}  # what a run trains on (loss + mixture) -> the run that did
-    for i, spec in enumerate(runs, start=1):
-        print(f"[{i}/{len(runs)}] {spec.name}", flush=True)
-        recipe = json.dumps([spec.loss, spec.datasets], sort_keys=True)
-        if recipe in trained:  # e.g. shift_uts_only trains exactly what uts_only_r0.2 does
-            same = results[trained[recipe]]
-            results[spec.name] = {**same, "name": spec.name, "same_as": trained[recipe]}
-            continue
-        cfg = run_config(spec, out, budget, model, options.get("overrides", []))
-        results[spec.name] = train_and_score(
-            spec, cfg, data.test_sets, min(budget.size), rescore=options.get("rescore", False)
-        )
-        trained[recipe] = spec.name
-    return results
+    tests = {test: {"name": test, "split": "test", "root": test_root, "options": {}}}
+    return Data({"name": train, "root": train_root}, None, tests, False)
 
 
 def run_ablation(
@@ -427,19 +492,21 @@ def run_ablation(
         plan_runs(budget, data.train, data.mixed), data, out, budget, model, **options
     )
     primary = "indoor" if data.synthetic else "all"
-    checks = claim_checks(results, budget.ratios, primary)
+    splits = ("indoor", "outdoor") if data.synthetic else ("all",)
+    checks = [c for split in splits for c in claim_checks(results, budget.ratios, split)]
     report = {
         "budget": dataclasses.asdict(budget),
         "model": model,
         "primary_test_set": primary,
-        "runs": results,
+        "cells": results,
         "checks": checks,
     }
     write_json(out / "results.json", report)
     write_figure(results, budget.ratios, out / "uts_ratio.png", primary)
     if data.synthetic and pictures > 0:
         pick = {"GP2 r=0.2": "gp2_r0.2", "UTSS-only": "utss_only"}
-        chosen = {label: out / name for label, name in pick.items() if name in results}
+        chosen = {label: out / name / f"seed{budget.seeds[0]}" for label, name in pick.items()
+                  if name in results}  # fmt: skip
         point_cloud_pictures(
             out / "pointclouds", chosen, data.test_sets["indoor"], pictures, min(budget.size)
         )
@@ -447,21 +514,24 @@ def run_ablation(
 
 
 def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:
-    """The results table (every test set) and the PASS/FAIL lines."""
-    shown = (*REPORTED, "structure_delta1_err")
-    lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:14]:>15}" for m in shown)]
+    """The results table (mean ± std over seeds, every test set) and the PASS/FAIL lines."""
+    shown = (*REPORTED, "structure_delta1_err", "disparity_shift_err", "right_angle_err_deg")
+    lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:18]:>19}" for m in shown)]
     for name, result in results.items():
         for set_name, metrics in result["metrics"].items():
             if set_name == "all" and len(result["metrics"]) > 2:
                 continue
-            cells = "".join(
-                f"{v:>15.4f}" if v is not None else f"{'-':>15}"
-                for v in (metrics.get(m) for m in shown)
-            )
+            cells = "".join(f"{_cell(metrics.get(m)):>19}" for m in shown)
             lines.append(f"{name:<16}{set_name:<10}{cells}")
-    lines.append(f"claims, on the {split} test scenes:")
+    seeds = sorted({n for r in results.values() for n in [len(r.get("seeds", []))]})
+    lines.append(f"mean ± std over {'/'.join(map(str, seeds))} seeds; claims on the seed means:")
     for check in checks:
-        lines.append(
-            f"{'PASS' if check['passed'] else 'FAIL'}: {check['claim']} ({check['detail']})"
-        )
+        status = "PASS" if check["passed"] else "FAIL"
+        lines.append(f"{status} [{check['split']}]: {check['claim']} ({check['detail']})")
     return "\n".join(lines)
+
+
+def _cell(stats: dict[str, Any] | None) -> str:
+    if not stats or stats.get("mean") is None:
+        return "-"
+    return f"{stats['mean']:.4f}±{stats['std']:.4f}"

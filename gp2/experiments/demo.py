@@ -1,22 +1,45 @@
 """The demo experiment of ``scripts/train.py``: a run plus baselines that differ only in the loss,
-and a table comparing them on the eval sets (docs/design.md §7).
+and a table comparing them on the eval sets (docs/design.md §7, §9).
 
 Its settings live in the config's ``demo:`` section, which the core config keeps opaque and
-:func:`demo_config` validates here, as strictly as the core sections.
+:func:`demo_config` validates here, as strictly as the core sections. With ``parallel`` the runs
+train side by side, one process each (``train.num_threads`` threads per process), so the
+2-core default demo trains both models in the time of one. The demo writes
+``<run_dir>/demo_results.json`` and checks its optional targets as PASS/FAIL lines.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from gp2.config import Config, section_from_dict, with_overrides
 from gp2.engine.trainer import Trainer
+from gp2.evaluation.report import write_json
 from gp2.structures import Alignment
 
-# (alignment, metric) columns of the table; the scale-and-shift delta1 always follows them.
-DEFAULT_COLUMNS = ((Alignment.SCALE, "delta1_err"), (Alignment.SCALE, "rel"))
+# (section, metric) columns of the table: scale-only geometry, structure alone (scale and shift
+# in disparity), and the two metrics that isolate the disparity shift (docs/design.md §6).
+COLUMNS = (
+    (Alignment.SCALE.value, "delta1_err"),
+    (Alignment.SCALE.value, "rel"),
+    (Alignment.SCALE_SHIFT.value, "delta1_err"),
+    ("extra", "disparity_shift_err"),
+    ("extra", "scale_right_angle_err_deg"),
+)
+# demo_results.json names (the issue's schema) of the table's metrics.
+RESULT_KEYS = {
+    "uts_delta1_err": (Alignment.SCALE.value, "delta1_err"),
+    "affine_delta1_err": (Alignment.SCALE_SHIFT.value, "delta1_err"),
+    "disparity_shift_err": ("extra", "disparity_shift_err"),
+    "right_angle_err_deg": ("extra", "scale_right_angle_err_deg"),
+}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -25,6 +48,19 @@ class DemoConfig:
 
     compare: tuple[str, ...] = ()
     """Loss names; each trains a baseline in run_dir/<loss> with only the loss changed."""
+    parallel: bool = False
+    """Train the runs at the same time, one process each."""
+    max_scale_delta1_err: float | None = None
+    """Target: the main run's scale-only delta1 error is at most this."""
+    max_affine_delta1_err: float | None = None
+    """Target: the main run's scale-and-shift (structure) delta1 error is at most this."""
+    min_shift_err_ratio: float | None = None
+    """Target: each baseline's disparity-shift error is at least this many times the main run's."""
+    seed_spread: str | None = None
+    """A results JSON of the UTS-ratio ablation (``docs/results/*.json``): its per-cell seed
+    std of the scale-only delta1 error tells whether the demo's gap exceeds seed noise."""
+    seed_cells: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Run label -> the ablation cell whose seed std applies to it (e.g. gp2 -> gp2_r0.2)."""
 
 
 def demo_config(cfg: Config) -> DemoConfig:
@@ -32,46 +68,149 @@ def demo_config(cfg: Config) -> DemoConfig:
     return section_from_dict(cfg.demo, DemoConfig, "demo")
 
 
-def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
-    """Train ``cfg`` and every ``demo.compare`` baseline (same everything but the loss, in
-    ``run_dir/<loss>``); returns ``{run label: fit summary}``."""
-    demo = demo_config(cfg)
-    results = {cfg.loss.name: Trainer(cfg).fit()}
+def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
+    """``{label: config}``: the main run, then one baseline per ``demo.compare`` loss (same
+    everything but the loss, in ``run_dir/<loss>``)."""
+    configs = {cfg.loss.name: cfg}
     for loss_name in demo.compare:
-        if results[cfg.loss.name]["interrupted"]:
-            break
-        baseline = with_overrides(
-            cfg,
-            [
-                f"loss.name={loss_name}",
-                "loss.options={}",
-                f"train.run_dir={Path(cfg.train.run_dir) / loss_name}",
-                "demo.compare=[]",
-            ],
-        )
-        results[loss_name] = Trainer(baseline).fit()
+        overrides = [
+            f"loss.name={loss_name}",
+            "loss.options={}",
+            f"train.run_dir={Path(cfg.train.run_dir) / loss_name}",
+            "demo.compare=[]",
+        ]
+        if demo.parallel:  # one progress bar on the console: the main run's
+            overrides.append("train.progress=false")
+        configs[loss_name] = with_overrides(cfg, overrides)
+    return configs
+
+
+def fit_timed(cfg: Config) -> dict[str, Any]:
+    """``Trainer(cfg).fit()`` plus ``seconds``: wall time including data, training and eval."""
+    start = time.perf_counter()
+    summary = Trainer(cfg).fit()
+    return {**summary, "seconds": time.perf_counter() - start}
+
+
+def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
+    """Train the main run and every baseline; returns ``{run label: fit summary}`` and writes
+    ``<run_dir>/demo_results.json`` when the runs were evaluated."""
+    demo = demo_config(cfg)
+    configs = run_configs(cfg, demo)
+    if demo.parallel and len(configs) > 1:
+        # spawn, not fork: a forked child inherits the parent's OpenMP pool state and can hang.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(len(configs), mp_context=context) as pool:
+            futures = {label: pool.submit(fit_timed, c) for label, c in configs.items()}
+            results = {label: future.result() for label, future in futures.items()}
+    else:
+        results = {}
+        for label, run_cfg in configs.items():
+            results[label] = fit_timed(run_cfg)
+            if results[label]["interrupted"]:
+                break
+    if all(r["metrics"] for r in results.values()):
+        write_json(Path(cfg.train.run_dir) / "demo_results.json", demo_results(results))
     return results
 
 
-def format_results(
-    results: dict[str, dict[str, Any]],
-    columns: tuple[tuple[Alignment, str], ...] = DEFAULT_COLUMNS,
-) -> str:
-    """A small table: one row per run and eval set. Scale-only columns measure geometry up to
-    scale; the scale-and-shift (in disparity) delta1 beside them measures structure alone, so the
-    gap between the two is what the unknown disparity shift costs."""
-    columns = tuple(columns) + ((Alignment.SCALE_SHIFT, "delta1_err"),)
+def _value(result: dict[str, Any], section: str, metric: str) -> float:
+    value = result.get(section, {}).get(metric)
+    return float("nan") if value is None else float(value)
+
+
+def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """``{run: {uts_delta1_err, affine_delta1_err, disparity_shift_err, right_angle_err_deg,
+    seconds}}`` on the first eval set (the schema of ``demo_results.json``)."""
+    out = {}
+    for label, summary in results.items():
+        first = next(iter(summary["metrics"].values()))
+        out[label] = {key: _value(first, *column) for key, column in RESULT_KEYS.items()}
+        out[label]["seconds"] = float(summary.get("seconds", float("nan")))
+    return out
+
+
+def format_results(results: dict[str, dict[str, Any]], demo: DemoConfig | None = None) -> str:
+    """The table (one row per run and eval set) and, with ``demo``, its target checks.
+
+    Scale-only columns measure geometry up to scale; the scale-and-shift delta1 beside them
+    measures structure alone, so the gap between the two is what the unknown disparity shift
+    costs; the disparity-shift error measures that shift directly (0 = geometry preserved)."""
     lines = [
         "lower is better; scale = scale-only alignment (geometry up to scale), scale_shift = "
-        "scale and shift in disparity (structure only):"
+        "scale and shift in disparity (structure only), shift = disparity-shift error, "
+        "angle = right-angle error (deg):"
     ]
-    titles = "".join(f"{alignment.value + ' ' + metric:>23}" for alignment, metric in columns)
-    lines.append(f"{'run':<14}{'eval set':<18}{'steps':>7}" + titles)
+    titles = ["scale delta1", "scale rel", "scale_shift delta1", "shift", "angle"]
+    lines.append(
+        f"{'run':<12}{'eval set':<17}{'steps':>6}{'min':>6}" + "".join(f"{t:>19}" for t in titles)
+    )
     for label, summary in results.items():
+        minutes = summary.get("seconds", float("nan")) / 60
         for set_name, result in summary["metrics"].items():
-            cells = "".join(
-                f"{result.get(alignment, {}).get(metric, float('nan')):>23.4f}"
-                for alignment, metric in columns
-            )
-            lines.append(f"{label:<14}{set_name:<18}{summary['step']:>7}" + cells)
+            cells = "".join(f"{_value(result, *column):>19.4f}" for column in COLUMNS)
+            lines.append(f"{label:<12}{set_name:<17}{summary['step']:>6}{minutes:>6.1f}" + cells)
+    if demo is not None and all(r["metrics"] for r in results.values()):
+        lines += target_checks(demo_results(results), demo)
     return "\n".join(lines)
+
+
+def target_checks(table: dict[str, dict[str, float]], demo: DemoConfig) -> list[str]:
+    """PASS/FAIL lines for the demo's targets on its first eval set, and the seed-spread note."""
+    main, *baselines = table
+    lines = []
+
+    def check(ok: bool, text: str) -> None:
+        lines.append(f"{'PASS' if ok else 'FAIL'}: {text}")
+
+    if demo.max_scale_delta1_err is not None:
+        value = table[main]["uts_delta1_err"]
+        check(
+            value <= demo.max_scale_delta1_err,
+            f"{main} scale-only delta1 err {value:.4f} <= {demo.max_scale_delta1_err}",
+        )
+    if demo.max_affine_delta1_err is not None:
+        value = table[main]["affine_delta1_err"]
+        check(
+            value <= demo.max_affine_delta1_err,
+            f"{main} scale_shift delta1 err {value:.4f} <= {demo.max_affine_delta1_err}",
+        )
+    for other in baselines:
+        if demo.min_shift_err_ratio is not None:
+            ratio = table[other]["disparity_shift_err"] / table[main]["disparity_shift_err"]
+            check(
+                ratio >= demo.min_shift_err_ratio,
+                f"{other} disparity-shift err is {ratio:.2f}x {main}'s "
+                f"(>= {demo.min_shift_err_ratio}x)",
+            )
+        lines.append(seed_spread_note(table, main, other, seed_stds(demo)))
+    return [line for line in lines if line]
+
+
+def seed_stds(demo: DemoConfig) -> dict[str, float]:
+    """``{run label: seed std of the scale-only delta1 error}`` from ``demo.seed_spread`` (its
+    indoor test split); empty when no file is named or it does not exist yet."""
+    if demo.seed_spread is None or not Path(demo.seed_spread).is_file():
+        return {}
+    cells = json.loads(Path(demo.seed_spread).read_text(encoding="utf-8"))["cells"]
+    return {
+        label: cells[cell]["metrics"]["indoor"]["delta1_err"]["std"]
+        for label, cell in demo.seed_cells.items()
+        if cell in cells
+    }
+
+
+def seed_spread_note(
+    table: dict[str, dict[str, float]], main: str, other: str, seed_std: dict[str, float]
+) -> str:
+    """Whether the scale-only gap between two single runs exceeds 2 standard errors of their
+    difference, taken from the seed-to-seed std the ablation measured (empty without it)."""
+    if main not in seed_std or other not in seed_std:
+        return ""
+    gap = table[other]["uts_delta1_err"] - table[main]["uts_delta1_err"]
+    spread = math.hypot(seed_std[main], seed_std[other])  # std of a difference of two runs
+    verdict = "beyond" if abs(gap) > 2 * spread else "within"
+    return (
+        f"note: the scale-only gap {other} - {main} = {gap:+.4f} is {verdict} 2x the seed spread "
+        f"of a single-run difference ({spread:.4f}, from the ablation's per-seed std)"
+    )

@@ -1,0 +1,184 @@
+"""Tables in the docs are generated from committed result JSON, never typed by hand.
+
+A markdown file marks each generated block with ``<!-- table:NAME -->`` ... ``<!-- /table:NAME -->``
+lines. :func:`fill_tables` replaces every block with what the renderer registered under ``NAME``
+makes of its JSON file (``docs/results/*.json``), so ``scripts/make_tables.py`` rewrites the docs
+after a rerun and a test checks that the committed docs equal what their JSON renders to.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from gp2.registry import Registry
+
+BLOCK = re.compile(
+    r"(?P<open><!-- table:(?P<name>[\w.-]+) -->\n)(?P<body>.*?)"
+    r"(?P<close><!-- /table:(?P=name) -->)",
+    re.S,
+)
+TABLES = Registry("doc table")
+"""name -> ``render(results_dir) -> markdown``."""
+
+
+def fill_tables(text: str, results_dir: Path) -> str:
+    """``text`` with the body of every marked block re-rendered from ``results_dir``."""
+
+    def replace(match: re.Match[str]) -> str:
+        body = TABLES.get(match["name"])(results_dir).rstrip("\n") + "\n"
+        return match["open"] + body + match["close"]
+
+    return BLOCK.sub(replace, text)
+
+
+def load_results(results_dir: Path, name: str) -> Any:
+    """``results_dir/name``, with a one-line error naming it when it is missing."""
+    path = Path(results_dir) / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such result file (rerun the experiment behind it)")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def fmt(value: float | None, digits: int = 3) -> str:
+    """A number for a table cell; a missing or NaN value shows as an en dash."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def fmt_stats(stats: Mapping[str, Any] | None, digits: int = 3) -> str:
+    """``mean ± std`` of a seed summary ``{"mean", "std", "n"}``."""
+    if not stats or stats.get("mean") is None:
+        return "–"
+    return f"{fmt(stats['mean'], digits)} ± {fmt(stats['std'], digits)}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows]) + "\n"
+
+
+# --- the tables ---------------------------------------------------------------------------------
+
+DEMO_COLUMNS = (
+    ("uts_delta1_err", "scale-only δ1.25 err"),
+    ("affine_delta1_err", "scale+shift δ1.25 err"),
+    ("disparity_shift_err", "disparity-shift err"),
+    ("right_angle_err_deg", "right-angle err (°)"),
+    ("seconds", "wall time (s)"),
+)
+
+
+@TABLES.register("demo")
+def demo_table(results_dir: Path) -> str:
+    """The demo's two runs (``demo.json``: its ``demo_results.json`` plus how it was run)."""
+    demo = load_results(results_dir, "demo.json")
+    rows = [
+        [run, *(fmt(values[key], 1 if key == "seconds" else 4) for key, _ in DEMO_COLUMNS)]
+        for run, values in demo["runs"].items()
+    ]
+    return markdown_table(["run", *(title for _, title in DEMO_COLUMNS)], rows)
+
+
+@TABLES.register("demo_printed")
+def demo_printed(results_dir: Path) -> str:
+    """What the demo command printed, with its wall time and machine."""
+    demo = load_results(results_dir, "demo.json")
+    minutes = demo["wall_time_s"] / 60
+    return (
+        f"`{demo['command']}` took {minutes:.1f} min on the {demo['machine']} "
+        f"({demo['date']}) and printed:\n\n```\n{demo['printed'].rstrip()}\n```\n"
+    )
+
+
+ABLATION_COLUMNS = (
+    ("delta1_err", "scale-only δ"),
+    ("structure_delta1_err", "scale+shift δ"),
+    ("disparity_shift_err", "shift err"),
+    ("right_angle_err_deg", "right-angle (°)"),
+    ("rel", "rel"),
+    ("point_rmse", "point RMSE (m)"),
+)
+
+
+def ablation_table(file_name: str) -> Callable[[Path], str]:
+    """Cells x test splits of an ablation results file, mean ± std over seeds."""
+
+    def render(results_dir: Path) -> str:
+        cells = load_results(results_dir, file_name)["cells"]
+        rows = []
+        for name, cell in cells.items():
+            for split, metrics in cell["metrics"].items():
+                if split == "all" and len(cell["metrics"]) > 2:
+                    continue
+                seeds = len(cell["seeds"])
+                cells_text = [fmt_stats(metrics.get(key)) for key, _ in ABLATION_COLUMNS]
+                rows.append([name, split, str(seeds), *cells_text])
+        header = ["run", "test", "seeds", *(title for _, title in ABLATION_COLUMNS)]
+        return markdown_table(header, rows)
+
+    return render
+
+
+def ablation_claims(file_name: str) -> Callable[[Path], str]:
+    """The claim checks of an ablation results file as PASS/FAIL lines."""
+
+    def render(results_dir: Path) -> str:
+        checks = load_results(results_dir, file_name)["checks"]
+        lines = [
+            f"{'PASS' if c['passed'] else 'FAIL'} [{c['split']}]: {c['claim']} ({c['detail']})"
+            for c in checks
+        ]
+        return "```\n" + "\n".join(lines) + "\n```\n"
+
+    return render
+
+
+for _file, _tag in (("ablation_quick.json", "ablation_quick"), ("ablation.json", "ablation")):
+    TABLES.register(_tag)(ablation_table(_file))
+    TABLES.register(f"{_tag}_claims")(ablation_claims(_file))
+
+
+# Which of a frontier row's settings the table shows (the JSON keeps all of them).
+FRONTIER_SETTINGS = ("res", "num", "widths", "batch", "lr", "seed", "channels_last", "preset")
+
+
+def _setting_text(setting: Any) -> str:
+    if not isinstance(setting, dict):
+        return str(setting)
+    return ", ".join(f"{key} {setting[key]}" for key in FRONTIER_SETTINGS if key in setting)
+
+
+def _loadavg(value: Any) -> str:
+    if value is None:
+        return "–"
+    return value if isinstance(value, str) else "/".join(str(v) for v in value)
+
+
+@TABLES.register("frontier")
+def frontier_table(results_dir: Path) -> str:
+    """The regime search: each lever's setting against quality and measured time per step
+    (bench-only rows have no quality; the constant-prediction rows no time)."""
+    rows = []
+    for row in load_results(results_dir, "frontier.json")["rows"]:
+        ms = row.get("sec_per_step")
+        rows.append([
+            row["lever"],
+            _setting_text(row.get("setting")),
+            str(row.get("steps", "–")),
+            fmt(None if ms is None else ms * 1000, 0),
+            _loadavg(row.get("loadavg")),
+            fmt(row.get("gp2_scale_delta") or row.get("const_scale_delta")),
+            fmt(row.get("gp2_affine_delta")),
+            fmt(row.get("gp2_shift_err")),
+            fmt(row.get("utss_scale_delta")),
+        ])  # fmt: skip
+    header = ["lever", "setting", "steps", "ms/step", "loadavg", "scale δ", "scale+shift δ",
+              "shift err", "UTSS-only scale δ"]  # fmt: skip
+    return markdown_table(header, rows)
