@@ -4,8 +4,9 @@ The path, in order, each step once:
 
 1. :func:`prepare_sample`: check the GT is depth and crop the protocol's border;
 2. :func:`frame_prediction`: check the prediction (space, shape, aspect, values) and resize it
-   bilinearly, in its own space, to the GT (log space for a log-depth model, as the official
-   GP² code);
+   bilinearly to the GT, as the official GP² code does: in its own space for the scale
+   alignment (log space for a log-depth model) and in disparity for the scale-and-shift one
+   (the official ``pred.exp()`` path), a :class:`FramedPrediction` carrying both;
 3. :func:`align_framed`: align it both ways on the protocol's valid pixels
    (``Alignment.SCALE``: median scale in log depth; ``Alignment.SCALE_SHIFT``: least-squares
    scale and shift in disparity), giving a :class:`ScoredSample`;
@@ -147,6 +148,29 @@ def check_prediction(
         )
 
 
+class FramedPrediction(Tensor):
+    """A prediction at the GT's size, in its own space (resized there), that also carries
+    ``disparity``: the disparity the prediction stands for, resized *in disparity* (what the
+    scale-and-shift alignment fits, as the official GP² code's UTSS metrics do). It is a
+    tensor so that every consumer of framed maps (a prediction writer) keeps working; the
+    extra map is lost by any tensor operation, and :func:`align_framed` then derives the
+    disparity from the own-space map (the same when no resize happened)."""
+
+    disparity: Tensor | None
+
+
+def as_framed(values: Tensor, disparity: Tensor) -> FramedPrediction:
+    """``values`` as a :class:`FramedPrediction` carrying ``disparity``."""
+    framed = values.as_subclass(FramedPrediction)
+    framed.disparity = disparity
+    return framed
+
+
+def disparity_of(values: Tensor, space: PredictionSpace | str) -> Tensor:
+    """The disparity a (checked) prediction in ``space`` stands for (up to its unknowns)."""
+    return log_depth_and_disparity(values, space)[1]
+
+
 def frame_prediction(
     values: Tensor,
     space: PredictionSpace | str,
@@ -170,7 +194,8 @@ def frame_prediction(
         values = crop_border(resize_prediction(values, frame_size), crop)
     if device is not None:
         values = values.to(device)
-    return resize_prediction(values, gt_size)
+    disparity = resize_prediction(disparity_of(values, space), gt_size)
+    return as_framed(resize_prediction(values, gt_size), disparity)
 
 
 # --- 3. alignment --------------------------------------------------------------------------------
@@ -228,11 +253,16 @@ def align_framed(
     values: Tensor, space: PredictionSpace | str, sample: Sample, protocol: Protocol
 ) -> ScoredSample:
     """Both alignments of a framed prediction (``[1,1,H,W]`` from :func:`frame_prediction`) to
-    its sample's GT, on the prediction's device."""
+    its sample's GT, on the prediction's device: the scale one from the map resized in its own
+    space, the scale-and-shift one from the disparity resized in disparity."""
+    framed_disparity = getattr(values, "disparity", None)
+    values = values.as_subclass(Tensor)
     device = values.device
     depth_gt = sample["target"][None].float().to(device)
     valid = valid_mask(depth_gt, sample["mask"][None].to(device), protocol)
     log_depth, disparity = log_depth_and_disparity(values, space)
+    if framed_disparity is not None:
+        disparity = framed_disparity.as_subclass(Tensor).to(device)
     aligned = {
         Alignment.SCALE: align_scale(log_depth, depth_gt, valid),
         Alignment.SCALE_SHIFT: align_scale_shift(disparity, depth_gt, valid, protocol.depth_cap),
