@@ -23,12 +23,16 @@ CASES = [
     ("nyu", {}, 0.0),
     ("tum", {}, 0.0),
     ("sintel", {}, 0.0),
-    ("eth3d", {}, 0.0),
+    ("sintel", {"layout": "release"}, 0.0),
+    ("eth3d", {}, 0.001),
+    ("eth3d_raw", {}, 0.0),
     ("ibims1", {"release": "mat"}, 0.0),
     ("ibims1", {"release": "raw"}, 50.0 / 65535.0),
     ("stanford2d3ds", {}, 1.0 / 512.0),
 ]
-IDS = [f"{name}-{opts.get('release', '')}".rstrip("-") for name, opts, _ in CASES]
+IDS = [
+    f"{name}-{opts.get('release', opts.get('layout', ''))}".rstrip("-") for name, opts, _ in CASES
+]
 
 
 @pytest.fixture(autouse=True)
@@ -70,9 +74,12 @@ def test_samples_match_the_written_values(written):
         assert np.array_equal(mask, truth["mask"][sample_id])
         assert not mask.all(), "the fixture's invalid markers must be masked"
         np.testing.assert_allclose(target, truth["depth_m"][sample_id], rtol=1e-6)
-        np.testing.assert_allclose(
-            sample["intrinsics"].numpy(), truth["intrinsics"][sample_id], rtol=1e-6, atol=1e-4
-        )
+        if truth["intrinsics"][sample_id] is None:
+            assert "intrinsics" not in sample
+        else:
+            np.testing.assert_allclose(
+                sample["intrinsics"].numpy(), truth["intrinsics"][sample_id], rtol=1e-6, atol=1e-4
+            )
         image = sample["image"].numpy().transpose(1, 2, 0)
         assert np.abs(image - truth["image"][sample_id]).max() <= truth["image_atol"] + 1e-6
 

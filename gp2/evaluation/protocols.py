@@ -58,6 +58,8 @@ PROTOCOLS: dict[str, Protocol] = {
         Protocol("tum", depth_cap=10.0, headline="delta1_err"),
         Protocol("sintel", depth_cap=72.0, headline="rel"),
         Protocol("eth3d", depth_cap=72.0, headline="rel"),
+        # The ETH3D site's own images and GT (adapter eth3d_raw): the paper's cap, not its data.
+        Protocol("eth3d_raw", depth_cap=72.0, headline="rel"),
         Protocol("ibims1", depth_cap=10.0, headline="rel"),
         Protocol("stanford2d3ds", depth_cap=20.0, headline="point_rmse", points=True),
         Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True, needs_root=False),

@@ -1,6 +1,22 @@
 """ETH3D high-res multi-view, training scenes (evaluation): 454 DSLR images with dense GT depth.
 
-As distributed (docs/design.md §10), per scene under ROOT::
+Two adapters, one per layout (docs/design.md §10):
+
+``eth3d``: the paper's protocol. GP² follows MiDaS and scores depth rendered from the clean
+point clouds, as the official GP² release ships it (``eth3d.zip``), per scene under ROOT::
+
+    <scene>/images_out/dslr_images_undistorted/DSC_XXXX.JPG   undistorted DSLR images
+    <scene>/depth/dslr_images_undistorted/DSC_XXXX.png        uint16 millimetres, 0 = no GT,
+                                                              1/4 of the image resolution
+
+The GT stays at its 1/4 resolution, where the official code scores it (it upsamples the
+prediction to the GT). A sample's image and GT share one grid, so the image is served
+box-averaged (``cv2.INTER_AREA``) to the GT's size; the network input is resized from that,
+where the official code resizes the full image (a small difference in the input, none in the
+scored pixels). The release has no calibration: no intrinsics.
+
+``eth3d_raw``: the ETH3D site's own download. NOT the paper's protocol (other images and GT:
+its numbers cannot be compared with the paper's). Per scene under ROOT::
 
     <scene>/images/dslr_images/DSC_XXXX.JPG               the (distorted) DSLR images
     <scene>/ground_truth_depth/dslr_images/DSC_XXXX.JPG   NOT a JPEG: raw little-endian float32,
@@ -23,6 +39,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar, TypeVar
 
+import cv2
 import numpy as np
 
 from gp2.data.adapters._evalbase import (
@@ -33,12 +50,16 @@ from gp2.data.adapters._evalbase import (
     read_exact,
 )
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb
+from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
 from gp2.registry import DATASETS
 
 CALIBRATION = "dslr_calibration_jpg"
 IMAGE_DIR = Path("images")  # NAME in images.txt is relative to it: dslr_images/DSC_XXXX.JPG
 DEPTH_DIR = Path("ground_truth_depth")
+RELEASE_IMAGES = Path("images_out") / "dslr_images_undistorted"
+RELEASE_DEPTH = Path("depth") / "dslr_images_undistorted"
+RELEASE_MM_PER_M = 1000.0
+RELEASE_GT_STRIDE = 4  # the release's depth has 1/4 of the image's resolution
 T = TypeVar("T")
 # Images per training scene (Marigold's list; 454 in all).
 SCENE_IMAGES = {"courtyard": 38, "delivery_area": 44, "electro": 45, "facade": 76, "kicker": 31,
@@ -106,12 +127,69 @@ def read_raw_depth(path: Path, height: int, width: int) -> np.ndarray:
     return np.frombuffer(data, dtype="<f4").reshape(height, width).astype(np.float32)
 
 
+def image_at_gt_grid(path: Path, image: np.ndarray, gt_shape: tuple[int, int]) -> np.ndarray:
+    """``image`` box-averaged to ``gt_shape``; an image that is not ``RELEASE_GT_STRIDE`` times
+    the GT on both sides (to the pixel) belongs to another GT."""
+    height, width = image.shape[:2]
+    if any(
+        abs(s - RELEASE_GT_STRIDE * g) > RELEASE_GT_STRIDE
+        for s, g in zip((height, width), gt_shape)
+    ):
+        raise SampleReadError(
+            path, f"image {height}x{width} is not {RELEASE_GT_STRIDE}x its GT {gt_shape}"
+        )
+    return cv2.resize(image, (gt_shape[1], gt_shape[0]), interpolation=cv2.INTER_AREA)
+
+
+def scene_of(row: dict[str, str]) -> str:
+    """The scene folder a manifest row lives in."""
+    return Path(row["depth"]).parts[0]
+
+
 @DATASETS.register("eth3d")
 class ETH3D(EvalDepthDataset):
-    """ETH3D training DSLR images (distorted), raw GT depth (m), K from dslr_calibration_jpg."""
+    """The official GP² release's ETH3D: undistorted images, GT rendered from the clean point
+    clouds (uint16 mm PNG at 1/4 resolution); the paper's protocol."""
 
     name = "eth3d"
     protocol = "eth3d"
+    columns = ("image", "depth")
+    expected_counts: ClassVar[dict[str, int]] = {"test": sum(SCENE_IMAGES.values())}
+
+    @classmethod
+    def survey(cls, root: Path, split: str) -> Survey:
+        cls.check_split(split)
+        on_disk = {p.parents[2].name for p in root.glob(f"*/{RELEASE_IMAGES.as_posix()}/*.JPG")}
+        survey = Survey()
+        for scene in sorted(on_disk | set(SCENE_IMAGES)):
+            if scene not in on_disk:
+                survey.missing.append(f"{root / scene / RELEASE_IMAGES} (scene {scene})")
+                continue
+            for image in sorted((root / scene / RELEASE_IMAGES).glob("*.JPG")):
+                depth = root / scene / RELEASE_DEPTH / f"{image.stem}.png"
+                survey.add({"image": image, "depth": depth}, root)
+        return survey
+
+    @classmethod
+    def row_id(cls, row: dict[str, str]) -> str:
+        """``<scene>__DSC_XXXX``."""
+        return f"{scene_of(row)}__{Path(row['depth']).stem}"
+
+    def read(self, row: dict[str, str]) -> RawSample:
+        depth_path = self.path(row, "depth")
+        depth = read_png_uint16(depth_path).astype(np.float32) / RELEASE_MM_PER_M
+        image_path = self.path(row, "image")
+        image = image_at_gt_grid(image_path, read_image_rgb(image_path), depth.shape)
+        return {"image": image, "target": depth, "mask": depth > 0}
+
+
+@DATASETS.register("eth3d_raw")
+class ETH3DRaw(EvalDepthDataset):
+    """ETH3D training DSLR images (distorted), raw GT depth (m), K from dslr_calibration_jpg:
+    the ETH3D site's layout, not the paper's protocol (see the module docstring)."""
+
+    name = "eth3d_raw"
+    protocol = "eth3d_raw"
     columns = ("image", "depth", "cameras", "images")
     expected_counts: ClassVar[dict[str, int]] = {"test": sum(SCENE_IMAGES.values())}
 

@@ -1,10 +1,20 @@
 """MPI Sintel, training set, final pass (evaluation): 1,064 frames with .dpt depth.
 
-As distributed (docs/design.md §10), both zips extracted into ROOT::
+Two layouts under ROOT (docs/design.md §10), told apart by what is there:
 
-    ROOT/training/final/<seq>/frame_%04d.png          1024x436 RGB (MPI-Sintel-training_images)
-    ROOT/training/depth/<seq>/frame_%04d.dpt          (MPI-Sintel-depth-training-20150305)
-    ROOT/training/camdata_left/<seq>/frame_%04d.cam
+- as distributed, both zips extracted into ROOT::
+
+      ROOT/training/final/<seq>/frame_%04d.png        1024x436 RGB (MPI-Sintel-training_images)
+      ROOT/training/depth/<seq>/frame_%04d.dpt        (MPI-Sintel-depth-training-20150305)
+      ROOT/training/camdata_left/<seq>/frame_%04d.cam
+
+- the official GP² release's two folders (its README keeps only these)::
+
+      ROOT/final/<seq>/frame_%04d.png
+      ROOT/depth/<seq>/frame_%04d.dpt
+
+  without ``camdata_left`` (or where a frame's ``.cam`` is absent) the sample has no
+  intrinsics, so nothing that needs them (point metrics) can be scored on it.
 
 ``.dpt``: little-endian float32 tag 202021.25 (``PIEH``), int32 width, int32 height, float32[H*W]
 row-major depth. ``.cam``: the same tag, 9 float64 (3x3 K) and 12 float64 (3x4 [R|t]).
@@ -29,7 +39,9 @@ TAG_BYTES = struct.pack("<f", TAG)  # b"PIEH"
 MAX_PIXELS = 100_000_000  # the Sintel SDK's sanity bound on width*height
 CAM_BYTES = 4 + 8 * (9 + 12)
 PASS = "final"
-TREES = (PASS, "depth", "camdata_left")  # folders under training/ holding a frame's files
+TREES = (PASS, "depth", "camdata_left")  # folders holding a frame's files
+SUFFIXES = (".png", ".dpt", ".cam")
+REQUIRED = ("image", "depth")  # the .cam (intrinsics) is optional
 # Frames of the 23 training sequences (1,064 in all, as the GP² protocol counts).
 SEQUENCE_FRAMES = {
     "alley_1": 50, "alley_2": 50, "ambush_2": 21, "ambush_4": 33, "ambush_5": 50,
@@ -64,52 +76,63 @@ def read_cam(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return values[:9].reshape(3, 3).astype(np.float32), values[9:].reshape(3, 4)
 
 
-def frame_paths(root: Path, seq: str, frame: str) -> dict[str, Path]:
-    """The three files of frame ``frame`` (e.g. ``frame_0001``) of sequence ``seq``."""
-    training = root / "training"
+def layout_base(root: Path) -> Path:
+    """The folder holding ``final/`` and ``depth/``: ``ROOT/training`` as distributed, ROOT
+    itself in the official GP² release's two-folder layout."""
+    flat = (root / PASS).is_dir() and (root / "depth").is_dir()
+    return root if flat and not (root / "training").is_dir() else root / "training"
+
+
+def frame_paths(base: Path, seq: str, frame: str) -> dict[str, Path]:
+    """The files of frame ``frame`` (e.g. ``frame_0001``) of sequence ``seq`` under ``base``."""
     return {
-        "image": training / PASS / seq / f"{frame}.png",
-        "depth": training / "depth" / seq / f"{frame}.dpt",
-        "cam": training / "camdata_left" / seq / f"{frame}.cam",
+        column: base / tree / seq / f"{frame}{suffix}"
+        for column, tree, suffix in zip(("image", "depth", "cam"), TREES, SUFFIXES)
     }
 
 
 @DATASETS.register("sintel")
 class SintelFinal(EvalDepthDataset):
-    """Sintel training frames, final pass, depth from .dpt (Blender units = m), K from .cam."""
+    """Sintel training frames, final pass, depth from .dpt (Blender units = m), K from .cam
+    where there is one (either layout)."""
 
     name = "sintel"
     protocol = "sintel"
     columns = ("image", "depth", "cam")
+    path_columns = ("image", "depth", "cam")  # an empty cam = no intrinsics
     expected_counts: ClassVar[dict[str, int]] = {"test": sum(SEQUENCE_FRAMES.values())}
 
     @classmethod
     def survey(cls, root: Path, split: str) -> Survey:
         cls.check_split(split)
+        base = layout_base(root)
         frames = {
             (seq, f"frame_{i:04d}") for seq, n in SEQUENCE_FRAMES.items() for i in range(1, n + 1)
         }
         # Frames on disk outside the table (another release) are served too, never dropped.
-        for tree, suffix in zip(TREES, (".png", ".dpt", ".cam")):
-            frames |= {
-                (p.parent.name, p.stem) for p in (root / "training" / tree).glob(f"*/*{suffix}")
-            }
+        for tree, suffix in zip(TREES, SUFFIXES):
+            frames |= {(p.parent.name, p.stem) for p in (base / tree).glob(f"*/*{suffix}")}
         survey = Survey()
         for seq in sorted({seq for seq, _ in frames}):
-            if not any((root / "training" / t / seq).is_dir() for t in TREES):
+            if not any((base / t / seq).is_dir() for t in TREES):
                 count = sum(1 for s, _ in frames if s == seq)
                 survey.missing.append(f"sequence {seq}: all {count} frames (no folder in {TREES})")
                 continue
             for frame in sorted(f for s, f in frames if s == seq):
-                paths = frame_paths(root, seq, frame)
-                absent = [str(p) for p in paths.values() if not p.is_file()]
-                if len(absent) == len(paths):
-                    survey.missing.append(f"{seq}/{frame} (its .png, .dpt and .cam)")
-                elif absent:
-                    survey.missing += absent
-                else:
-                    survey.rows.append({k: relative(p, root) for k, p in paths.items()})
+                cls._survey_frame(survey, root, frame_paths(base, seq, frame), f"{seq}/{frame}")
         return survey
+
+    @staticmethod
+    def _survey_frame(survey: Survey, root: Path, paths: dict[str, Path], name: str) -> None:
+        absent = [str(paths[c]) for c in REQUIRED if not paths[c].is_file()]
+        if len(absent) == len(REQUIRED):
+            survey.missing.append(f"{name} (its .png and .dpt)")
+        elif absent:
+            survey.missing += absent
+        else:
+            row = {c: relative(paths[c], root) for c in REQUIRED}
+            row["cam"] = relative(paths["cam"], root) if paths["cam"].is_file() else ""
+            survey.rows.append(row)
 
     @classmethod
     def row_id(cls, row: dict[str, str]) -> str:
@@ -125,10 +148,7 @@ class SintelFinal(EvalDepthDataset):
             raise SampleReadError(
                 depth_path, f"depth {depth.shape} does not match its image {image.shape[:2]}"
             )
-        intrinsics, _ = read_cam(self.path(row, "cam"))
-        return {
-            "image": image,
-            "target": depth,
-            "mask": np.isfinite(depth) & (depth > 0),
-            "intrinsics": intrinsics,
-        }
+        sample = {"image": image, "target": depth, "mask": np.isfinite(depth) & (depth > 0)}
+        if row["cam"]:
+            sample["intrinsics"] = read_cam(self.path(row, "cam"))[0]
+        return sample
