@@ -4,8 +4,9 @@
         [--alignment default|scale|scale_shift] [--out table.md]
 
 Each RESULT is an eval.py OUT folder or its summary.json, optionally prefixed ``NAME=`` (default
-name: the folder). Columns: each benchmark's headline metric (TUM δ, NYU δ, Sintel rel, ETH3D
-rel, iBims rel, then others); the last column is the average rank over the rows compared.
+name: the folder). Columns: each benchmark's headline metric (TUM δ, NYU δ, Sintel rel, DIW
+WHDR, ETH3D rel, iBims rel, then others); the last column is the average rank over the rows
+compared.
 """
 
 from __future__ import annotations

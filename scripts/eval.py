@@ -1,6 +1,6 @@
 """Score a gp2 model, or saved predictions of any method, under the official GP² protocol.
 
-    python scripts/eval.py --datasets tum nyu sintel eth3d ibims1 --root nyu=DIR --root tum=DIR ...
+    python scripts/eval.py --datasets tum nyu sintel diw eth3d ibims1 --root nyu=DIR ...
         (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
         --out OUT [--split test] [--max-samples N] [--allow-partial]
 
@@ -23,9 +23,11 @@ import torch
 
 from gp2.data.evalsets import open_eval_dataset
 from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, PROTOCOLS, get_protocol
-from gp2.evaluation.evaluator import evaluate_predictions
+from gp2.evaluation.evaluator import evaluate_predictions, run_on_dataset
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
+from gp2.evaluation.protocols import GroundTruth
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
+from gp2.evaluation.scoring import OrdinalEvaluator
 from gp2.models.io import load_eval_model
 
 ALIGNMENT_CHOICES = ("default", *(a.value for a in ALIGNMENTS))
@@ -113,11 +115,16 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
     writers = []
     if args.save_predictions is not None:
         writers.append(PredictionWriter(args.save_predictions, name))
-    summary = evaluate_predictions(
-        dataset, predictor, space, protocol, device=args.device, batch_size=args.batch_size,
-        progress=not args.no_progress, max_samples=args.max_samples, return_rows=True,
-        consumers=writers,
-    )  # fmt: skip
+    loop = {"device": args.device, "batch_size": args.batch_size, "progress": not args.no_progress,
+            "max_samples": args.max_samples}  # fmt: skip
+    if protocol.ground_truth is GroundTruth.ORDINAL:  # DIW: WHDR of ordinal pairs
+        ordinal = OrdinalEvaluator(protocol, space)
+        run_on_dataset(dataset, predictor, space, protocol, [ordinal, *writers], **loop)
+        summary = {**ordinal.evaluate(), "rows": ordinal.rows}
+    else:
+        summary = evaluate_predictions(
+            dataset, predictor, space, protocol, return_rows=True, consumers=writers, **loop
+        )
     rows = summary.pop("rows")
     if args.max_samples is not None and args.max_samples < len(dataset):
         note = (note + "; " if note else "") + f"first {args.max_samples} of {len(dataset)} samples"

@@ -262,3 +262,30 @@ def mean_over_images(values: list[float], num_valid_pixels: list[int]) -> float 
     pixels; ``None`` when no image qualifies (never a silent NaN)."""
     kept = [v for v, n in zip(values, num_valid_pixels) if n > MIN_VALID_PIXELS]
     return sum(kept) / len(kept) if kept else None
+
+
+# --- ordinal ground truth (DIW) ------------------------------------------------------------------
+
+# An ordinal pair: (yA, xA, yB, xB, rel) in pixels of the map, rel = +1 when point A is farther
+# than point B (DIW's ``>``), -1 when it is nearer.
+PAIR_FIELDS = ("yA", "xA", "yB", "xB", "rel")
+
+
+def ordinal_errors(log_disparity: Tensor, pairs: Tensor) -> Tensor:
+    """Per pair ``[N]`` float 0/1: does the prediction order the pair wrongly? As the official
+    GP² code: an error when ``(pred[B] > pred[A]) != (rel > 0)``, ``pred`` a map in which larger
+    is nearer (log-disparity, or disparity: any increasing function of it gives the same order).
+
+    ``log_disparity``: ``[H,W]`` (or ``[1,1,H,W]``); ``pairs``: ``[N,5]`` integer
+    (:data:`PAIR_FIELDS`), inside the map."""
+    values = log_disparity.reshape(log_disparity.shape[-2:])
+    pairs = pairs.reshape(-1, len(PAIR_FIELDS)).long().to(values.device)
+    at_a = values[pairs[:, 0], pairs[:, 1]]
+    at_b = values[pairs[:, 2], pairs[:, 3]]
+    return ((at_b > at_a) != (pairs[:, 4] > 0)).float()
+
+
+def whdr(errors: list[float]) -> float | None:
+    """The weighted human disagreement rate of DIW (one pair per image, unit weights): the mean
+    of the per-pair errors over every pair, ``None`` over none."""
+    return sum(errors) / len(errors) if errors else None

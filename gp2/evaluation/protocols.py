@@ -8,12 +8,19 @@ A protocol fixes what happens between a prediction and its numbers (docs/design.
    - ``Alignment.SCALE_SHIFT`` (MiDaS): least-squares ``a*D + b ~ 1/d*`` in disparity, floor at
      ``1/cap``, invert;
 4. metrics on the same pixels; the protocol's ``headline`` metric is the one the paper reports.
+
+A protocol with ordinal ground truth (``GroundTruth.ORDINAL``, DIW) scores instead the order of
+one pair of points per image (WHDR), from the prediction resized to the image: both alignments
+keep the order, so ``scale`` reads the map resized in its own space, ``scale_shift`` the one
+resized in disparity (the official UTS and UTSS paths).
 """
 
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass
+from enum import Enum
 
 from torch import Tensor
 
@@ -21,6 +28,13 @@ from gp2.structures import Sample
 
 # The per-pixel maps of a sample that a border crop cuts (those present).
 PIXEL_MAPS = ("image", "target", "mask", "normals", "plane_id", "sky")
+
+
+class GroundTruth(str, Enum):
+    """What a benchmark's ground truth is, hence how a sample is scored."""
+
+    DENSE = "dense"  # depth per pixel: aligned, per-pixel metrics
+    ORDINAL = "ordinal"  # the depth order of point pairs (the sample's ``ordinal``): WHDR
 
 
 @dataclass(frozen=True)
@@ -37,6 +51,7 @@ class Protocol:
         split: the split evaluated by default.
         needs_root: the dataset is read from a folder; False for a procedural one, which is
             rendered when no root is given.
+        ground_truth: dense depth, or ordinal pairs (see :class:`GroundTruth`).
     """
 
     name: str
@@ -47,10 +62,12 @@ class Protocol:
     points: bool = False
     split: str = "test"
     needs_root: bool = True
+    ground_truth: GroundTruth = GroundTruth.DENSE
 
 
 # The one table. Caps and headline metrics follow the official config (NYU/TUM -> delta1,
-# Sintel/ETH3D -> rel); iBims-1 cap 10 and 2D-3D-S cap 20 are our choices (no reference code).
+# Sintel/ETH3D -> rel, DIW -> whdr); iBims-1 cap 10 and 2D-3D-S cap 20 are our choices (no
+# reference code).
 PROTOCOLS: dict[str, Protocol] = {
     p.name: p
     for p in (
@@ -62,6 +79,8 @@ PROTOCOLS: dict[str, Protocol] = {
         Protocol("eth3d_raw", depth_cap=72.0, headline="rel"),
         Protocol("ibims1", depth_cap=10.0, headline="rel"),
         Protocol("stanford2d3ds", depth_cap=20.0, headline="point_rmse", points=True),
+        # DIW (official eval): WHDR of the one ordinal pair per image; no depth, so no cap.
+        Protocol("diw", depth_cap=math.inf, headline="whdr", ground_truth=GroundTruth.ORDINAL),
         Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True, needs_root=False),
     )
 }

@@ -18,8 +18,11 @@ import numpy as np
 from gp2.evaluation.protocols import PROTOCOLS
 from gp2.fileio import write_bytes_atomic, write_text_atomic
 
-# The paper's Table 1 columns, in its order; other benchmarks follow, by name.
-PAPER_DATASETS = ("tum", "nyu", "sintel", "eth3d", "ibims1")
+# The paper's Table 1 columns, in its order (DIW where the official README puts it, between
+# Sintel and ETH3D); other benchmarks follow, by name.
+PAPER_DATASETS = ("tum", "nyu", "sintel", "diw", "eth3d", "ibims1")
+# Column titles of the headline metrics (others: the metric's name).
+METRIC_TITLES = {"delta1_err": "δ>1.25", "rel": "rel", "point_rmse": "pt-RMSE", "whdr": "WHDR"}
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -82,7 +85,8 @@ def _dataset_order(names: set[str]) -> list[str]:
 
 def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
     """One row per method (``results``: method -> summary.json content), the paper's columns
-    (TUM δ, NYU δ, Sintel rel, ETH3D rel, iBims rel, then others) and the average rank."""
+    (TUM δ, NYU δ, Sintel rel, DIW WHDR, ETH3D rel, iBims rel, then others) and the average
+    rank."""
     datasets = _dataset_order({d for summary in results.values() for d in summary})
     values = [
         [headline_value(s[d], d, alignment) if d in s else None for d in datasets]
@@ -102,7 +106,7 @@ def _column_title(dataset: str, results: Mapping[str, Mapping[str, Any]]) -> str
         next((s[dataset].get("headline") for s in results.values() if dataset in s), None)
         or PROTOCOLS.get(dataset, PROTOCOLS["synthetic"]).headline
     )
-    symbol = {"delta1_err": "δ>1.25", "rel": "rel", "point_rmse": "pt-RMSE"}.get(headline, headline)
+    symbol = METRIC_TITLES.get(headline, headline)
     return f"{dataset} {symbol}"
 
 

@@ -28,9 +28,21 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gp2.evaluation.metrics import POINT_METRICS, depth_metrics, disparity_shift_error
+from gp2.evaluation.metrics import (
+    POINT_METRICS,
+    depth_metrics,
+    disparity_shift_error,
+    ordinal_errors,
+    whdr,
+)
 from gp2.evaluation.planarity import planarity_error, right_angle_error
-from gp2.evaluation.protocols import Protocol, crop_border, crop_border_sample, valid_mask
+from gp2.evaluation.protocols import (
+    GroundTruth,
+    Protocol,
+    crop_border,
+    crop_border_sample,
+    valid_mask,
+)
 from gp2.geometry import (
     align_disparity_to_depth,
     depth_to_disparity,
@@ -398,3 +410,55 @@ def score_prediction(
     prepared sample: :func:`frame_prediction`, :func:`align_framed`, :func:`score_aligned`."""
     values = frame_prediction(prediction, space, sample, frame)
     return score_aligned(align_framed(values, space, sample, protocol), row_hooks)
+
+
+# --- ordinal ground truth (DIW) ------------------------------------------------------------------
+
+
+def ordinal_row(values: Tensor, space: PredictionSpace | str, sample: Sample) -> dict[str, Any]:
+    """The row of one framed prediction (from :func:`frame_prediction`) of a sample with ordinal
+    GT (``sample["ordinal"]``, ``[N,5]``, see ``gp2.evaluation.metrics.PAIR_FIELDS``):
+    ``<alignment>_whdr``, the fraction of its pairs ordered wrongly. Both alignments keep the
+    order, so ``scale`` reads the map resized in its own space (the official UTS path, on
+    log-disparity), ``scale_shift`` the disparity resized in disparity (the UTSS path)."""
+    framed_disparity = getattr(values, "disparity", None)
+    values = values.as_subclass(Tensor)
+    log_depth, disparity = log_depth_and_disparity(values, space)
+    if framed_disparity is not None:
+        disparity = framed_disparity.as_subclass(Tensor)
+    pairs = sample["ordinal"]
+    per_alignment = {Alignment.SCALE: -log_depth, Alignment.SCALE_SHIFT: disparity}
+    row: dict[str, Any] = {"id": sample["id"], "num_valid": int(pairs.reshape(-1, 5).shape[0])}
+    for alignment, nearer_is_larger in per_alignment.items():
+        errors = ordinal_errors(nearer_is_larger, pairs)
+        row[f"{alignment.value}_whdr"] = float(errors.mean())
+    return row
+
+
+class OrdinalEvaluator:
+    """Rows and summary of a dataset with ordinal GT (``GroundTruth.ORDINAL``): a consumer of
+    ``gp2.evaluation.evaluator.run_on_dataset`` (reset/process/evaluate) whose summary has the
+    dense one's shape (``{"scale": {"whdr": v}, "scale_shift": {...}, "extra": {}, ...}``).
+    WHDR averages every image's pairs (the official code counts every image)."""
+
+    def __init__(self, protocol: Protocol, space: PredictionSpace | str) -> None:
+        if protocol.ground_truth is not GroundTruth.ORDINAL:
+            raise ValueError(f"protocol {protocol.name} has {protocol.ground_truth.value} GT")
+        self.protocol, self.space = protocol, PredictionSpace(space)
+        self.rows: list[dict[str, Any]] = []
+
+    def reset(self) -> None:
+        self.rows = []
+
+    def process(self, sample: Sample, prediction: Tensor) -> None:
+        self.rows.append(ordinal_row(prediction, self.space, sample))
+
+    def evaluate(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {
+            a.value: {"whdr": whdr([r[f"{a.value}_whdr"] for r in self.rows])} for a in ALIGNMENTS
+        }
+        summary["extra"] = {}
+        summary["num_samples"] = summary["num_scored"] = len(self.rows)
+        summary["default_alignment"] = DEFAULT_ALIGNMENT[self.space].value
+        summary["headline"] = self.protocol.headline
+        return summary

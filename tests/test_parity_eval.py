@@ -1,0 +1,85 @@
+"""scripts/eval.py on fixtures in the official GP² release's layouts: ETH3D scored at its 1/4
+GT resolution, Sintel's two folders, DIW's WHDR in summary.json and table.md."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.fixtures.eval_datasets import DIW_SIZES, write_diw, write_fixture
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"_gp2_parity_{name}", SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _eval(tmp_path: Path, dataset: str, root: Path, space: str) -> dict:
+    out = tmp_path / "out"
+    argv = ["--datasets", dataset, "--root", f"{dataset}={root}", "--allow-partial"]
+    argv += ["--predictions", str(tmp_path / "pred"), "--space", space, "--out", str(out)]
+    assert _script("eval").main([*argv, "--no-progress"]) == 0
+    return json.loads((out / "summary.json").read_text())[dataset] | {
+        "table": (out / "table.md").read_text()
+    }
+
+
+@pytest.mark.parametrize("dataset, options", [("eth3d", {}), ("sintel", {"layout": "release"})])
+def test_rel_at_the_gt_resolution_is_the_hand_computed_value(tmp_path, dataset, options):
+    truth = write_fixture(dataset, tmp_path / dataset, **options)
+    expected = []
+    for sample_id in truth["ids"]:
+        depth, mask = truth["depth_m"][sample_id], truth["mask"][sample_id]
+        valid = mask & (depth < 72.0)
+        # 1.2x too far on the first 40 % of the valid pixels, right on the rest: the median
+        # scale is 1 (the majority), so rel = 0.2 * (share of wrong pixels).
+        factor = np.ones_like(depth)
+        wrong = np.flatnonzero(valid)[: int(0.4 * valid.sum())]
+        factor.flat[wrong] = 1.2
+        prediction = np.where(mask, depth, 1.0) * factor * 3.0
+        (tmp_path / "pred" / dataset).mkdir(parents=True, exist_ok=True)
+        np.save(tmp_path / "pred" / dataset / f"{sample_id}.npy", prediction.astype(np.float32))
+        expected.append(0.2 * len(wrong) / valid.sum())
+    summary = _eval(tmp_path, dataset, truth["root"], "depth")
+    assert summary["scale"]["rel"] == pytest.approx(np.mean(expected), rel=1e-4)
+    assert f"{dataset} rel" in summary["table"]
+
+
+def test_eth3d_is_scored_on_the_quarter_resolution_gt(tmp_path):
+    truth = write_fixture("eth3d", tmp_path / "eth3d")
+    for sample_id in truth["ids"]:
+        (tmp_path / "pred" / "eth3d").mkdir(parents=True, exist_ok=True)
+        # A prediction at the full image's resolution (4x the GT) is resized down to the GT.
+        depth = np.kron(np.where(truth["mask"][sample_id], truth["depth_m"][sample_id], 1.0),
+                        np.ones((4, 4), np.float32))  # fmt: skip
+        np.save(tmp_path / "pred" / "eth3d" / f"{sample_id}.npy", depth.astype(np.float32))
+    out = tmp_path / "out"
+    summary = _eval(tmp_path, "eth3d", truth["root"], "depth")
+    rows = (out / "eth3d.csv").read_text().splitlines()
+    num_valid = [int(line.split(",")[1]) for line in rows[1:]]
+    assert num_valid == [int(truth["mask"][i].sum()) for i in truth["ids"]]
+    assert summary["num_samples"] == 3
+
+
+def test_diw_whdr_reaches_summary_and_table(tmp_path):
+    truth = write_diw(tmp_path / "diw")
+    (tmp_path / "pred" / "diw").mkdir(parents=True)
+    for k, sample_id in enumerate(truth["ids"]):
+        ya, xa, yb, xb, rel = truth["pairs"][sample_id]
+        disparity = np.ones(DIW_SIZES[k], np.float32)  # at the image's size: no resize
+        # Nearer = larger disparity: right on images 0 and 1, wrong on image 2.
+        a_nearer = (rel < 0) != (k == 2)
+        disparity[(ya, xa) if a_nearer else (yb, xb)] = 2.0
+        np.save(tmp_path / "pred" / "diw" / f"{sample_id}.npy", disparity)
+    summary = _eval(tmp_path, "diw", truth["root"], "disparity")
+    assert summary["headline"] == "whdr"
+    assert summary["scale_shift"]["whdr"] == pytest.approx(1 / 3)
+    assert "diw WHDR" in summary["table"] and "0.333" in summary["table"]
