@@ -1,8 +1,9 @@
 """The official-GP² converter on state dicts laid out exactly as the official release.
 
 The official layouts are generated here from the architecture rules of the official code's
-dependencies (efficientnet-pytorch 0.6.3 for B5 via smp 0.1.0, geffnet 0.9.8 for Lite0), with
-random values, and run by a reference forward written in the official layout. The converted gp2
+dependencies (efficientnet-pytorch 0.6.3 for B0–B5 via smp 0.1.0, geffnet 0.9.8 for Lite0,
+torchvision's MobileNetV2 for MN), with random values, and run by a reference forward written
+in the official layout. The converted gp2
 model must predict minus that output (official = log-disparity, gp2 = log-depth).
 """
 
@@ -34,8 +35,24 @@ B0_ARGS = [
     (4, 5, 2, 6, 112, 192),
     (1, 3, 1, 6, 192, 320),
 ]
-B5_TAP_BLOCKS = (7, 12, 26, 38)  # last flat block of each smp stage (stage_idxs 8, 13, 27, 39)
+# (width, depth) multipliers of efficientnet-pytorch, and the last flat block of each smp 0.1.0
+# stage (its stage_idxs minus one: b0 3,5,9,16 ... b5 8,13,27,39).
+EFFNET = {
+    "b0_lrn": ((1.0, 1.0), (2, 4, 8, 15)),
+    "b1_lrn": ((1.0, 1.1), (4, 7, 15, 22)),
+    "b2_lrn": ((1.1, 1.2), (4, 7, 15, 22)),
+    "b3_lrn": ((1.2, 1.4), (4, 7, 17, 25)),
+    "b4_lrn": ((1.4, 1.8), (5, 9, 21, 31)),
+    "b5_lrn": ((1.6, 2.2), (7, 12, 26, 38)),
+}
+B5_TAP_BLOCKS = EFFNET["b5_lrn"][1]
 LITE0_TAP_STAGES = (0, 1, 2, 3, 6)
+# torchvision MobileNetV2 (expand t, channels c, repeats n, stride s); the official encoder's
+# levels end after features 1, 3, 6, 13, 17 (a level starts at each stride-2 block).
+MN_ARGS = [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1),
+           (6, 160, 3, 2), (6, 320, 1, 1)]  # fmt: skip
+MN_LEVEL_STARTS = (0, 2, 4, 7, 14)
+ALL_MODELS = ("mn_lrn", "lite0_lrn", *EFFNET)
 
 
 def round_filters(filters: int, width: float) -> int:
@@ -44,13 +61,23 @@ def round_filters(filters: int, width: float) -> int:
     return new + 8 if new < 0.9 * scaled else new
 
 
-def b5_blocks() -> list[dict]:
+def effnet_blocks(model_name: str = "b5_lrn") -> list[dict]:
+    (width, depth), _ = EFFNET[model_name]
     blocks = []
     for repeats, k, stride, expand, inp, out in B0_ARGS:
-        inp, out = round_filters(inp, 1.6), round_filters(out, 1.6)
-        for i in range(math.ceil(2.2 * repeats)):
+        inp, out = round_filters(inp, width), round_filters(out, width)
+        for i in range(math.ceil(depth * repeats)):
             block_in = inp if i == 0 else out
             blocks.append(dict(k=k, s=stride if i == 0 else 1, e=expand, inp=block_in, out=out))
+    return blocks
+
+
+def mn_blocks() -> list[dict]:
+    blocks, inp = [], 32
+    for expand, out, repeats, stride in MN_ARGS:
+        for i in range(repeats):
+            blocks.append(dict(k=3, s=stride if i == 0 else 1, e=expand, inp=inp, out=out))
+            inp = out
     return blocks
 
 
@@ -89,10 +116,11 @@ class Official:
         self.state[key + ".running_var"] = uniform(0.5, 1.5)
         self.state[key + ".num_batches_tracked"] = torch.tensor(1000)
 
-    def b5_encoder(self, p: str = "branches.0.") -> None:
-        self.conv(p + "_conv_stem", 48, 3, 3)
-        self.bn(p + "_bn0", 48)
-        for n, b in enumerate(b5_blocks()):
+    def effnet_encoder(self, model_name: str, p: str = "branches.0.") -> None:
+        stem = round_filters(32, EFFNET[model_name][0][0])
+        self.conv(p + "_conv_stem", stem, 3, 3)
+        self.bn(p + "_bn0", stem)
+        for n, b in enumerate(effnet_blocks(model_name)):
             q, mid, se = f"{p}_blocks.{n}.", b["inp"] * b["e"], max(1, int(b["inp"] * 0.25))
             if b["e"] != 1:
                 self.conv(q + "_expand_conv", mid, b["inp"])
@@ -105,8 +133,34 @@ class Official:
             self.conv(q + "_se_expand", mid, se, bias=True)
             self.conv(q + "_project_conv", b["out"], mid)
             self.bn(q + "_bn2", b["out"])
-        self.state[p + "_conv_head.weight"] = torch.zeros(2048, 512, 1, 1)  # unused by GP²
-        self.bn(p + "_bn1", 2048)
+        self.state[p + "_conv_head.weight"] = torch.zeros(1280, b["out"], 1, 1)  # unused by GP²
+        self.bn(p + "_bn1", 1280)
+
+    def mn_encoder(self, p: str = "branches.0.layers.") -> None:
+        """torchvision MobileNetV2 features 0..17 regrouped in levels 1..5 (``layers.0`` empty)."""
+        level_of = [sum(f >= start for start in MN_LEVEL_STARTS) for f in range(18)]
+
+        def key(feature: int) -> str:
+            level = level_of[feature]
+            return f"{p}{level}.{feature - MN_LEVEL_STARTS[level - 1]}."
+
+        self.conv(key(0) + "0", 32, 3, 3)
+        self.bn(key(0) + "1", 32)
+        for f, b in enumerate(mn_blocks(), start=1):
+            q, mid = key(f) + "conv.", b["inp"] * b["e"]
+            dw = torch.randn(mid, 1, 3, 3, generator=self.gen).double() / 3
+            if b["e"] == 1:
+                self.state[q + "0.0.weight"] = dw
+                self.bn(q + "0.1", mid)
+                self.conv(q + "1", b["out"], mid)
+                self.bn(q + "2", b["out"])
+                continue
+            self.conv(q + "0.0", mid, b["inp"])
+            self.bn(q + "0.1", mid)
+            self.state[q + "1.0.weight"] = dw
+            self.bn(q + "1.1", mid)
+            self.conv(q + "2", b["out"], mid)
+            self.bn(q + "3", b["out"])
 
     def lite0_encoder(self, p: str = "branches.0.model.") -> None:
         self.conv(p + "conv_stem", 32, 3, 3)
@@ -157,12 +211,13 @@ class Official:
 @functools.cache
 def official_state(model_name: str) -> dict[str, torch.Tensor]:
     official = Official()
-    if model_name == "b5_lrn":
-        official.b5_encoder()
-        official.decoder([48, 40, 64, 176, 512])
+    if model_name in EFFNET:
+        official.effnet_encoder(model_name)
+    elif model_name == "mn_lrn":
+        official.mn_encoder()
     else:
         official.lite0_encoder()
-        official.decoder([16, 24, 40, 80, 320])
+    official.decoder(list(build_model(model_name).backbone.channels))
     return official.with_decoder_backbone_copy()
 
 
@@ -191,10 +246,10 @@ def conv(x, sd, key, k=1, s=1, groups=1, same=True):
     return F.conv2d(x, sd[key + ".weight"], sd.get(key + ".bias"), s, groups=groups)
 
 
-def ref_b5(x, sd, p="branches.0."):
+def ref_effnet(x, sd, model_name, p="branches.0."):
     x = F.silu(bn(conv(x, sd, p + "_conv_stem", 3, 2), sd, p + "_bn0"))
     features = [x]
-    for n, b in enumerate(b5_blocks()):
+    for n, b in enumerate(effnet_blocks(model_name)):
         q, inp = f"{p}_blocks.{n}.", x
         if b["e"] != 1:
             x = F.silu(bn(conv(x, sd, q + "_expand_conv"), sd, q + "_bn0"))
@@ -205,7 +260,40 @@ def ref_b5(x, sd, p="branches.0."):
         x = bn(conv(x, sd, q + "_project_conv"), sd, q + "_bn2")
         if b["s"] == 1 and b["inp"] == b["out"]:
             x = x + inp
-        if n in B5_TAP_BLOCKS:
+        if n in EFFNET[model_name][1]:
+            features.append(x)
+    return features
+
+
+def ref_mn(x, sd, p="branches.0.layers."):
+    """torchvision MobileNetV2: symmetric padding, BN eps 1e-5, ReLU6; a feature per level."""
+
+    def cbr(x, key, k=1, s=1, groups=1, act=True):
+        x = F.conv2d(x, sd[key + ".0.weight" if act else key + ".weight"], None, s, k // 2,
+                     groups=groups)  # fmt: skip
+        x = bn(x, sd, key + ".1" if act else key, eps=1e-5)
+        return F.relu6(x) if act else x
+
+    level_of = [sum(f >= start for start in MN_LEVEL_STARTS) for f in range(18)]
+
+    def key(feature):
+        level = level_of[feature]
+        return f"{p}{level}.{feature - MN_LEVEL_STARTS[level - 1]}."
+
+    x = F.relu6(bn(F.conv2d(x, sd[key(0) + "0.weight"], None, 2, 1), sd, key(0) + "1", 1e-5))
+    features = []
+    for f, b in enumerate(mn_blocks(), start=1):
+        q, inp = key(f) + "conv.", x
+        if b["e"] == 1:
+            x = cbr(x, q + "0", 3, b["s"], groups=x.shape[1])
+            x = bn(F.conv2d(x, sd[q + "1.weight"]), sd, q + "2", eps=1e-5)
+        else:
+            x = cbr(x, q + "0")
+            x = cbr(x, q + "1", 3, b["s"], groups=x.shape[1])
+            x = bn(F.conv2d(x, sd[q + "2.weight"]), sd, q + "3", eps=1e-5)
+        if b["s"] == 1 and b["inp"] == b["out"]:
+            x = x + inp
+        if f + 1 in MN_LEVEL_STARTS or f == 17:
             features.append(x)
     return features
 
@@ -256,19 +344,25 @@ def ref_official(image, sd, model_name):
     mean = torch.tensor([0.485, 0.456, 0.406], dtype=image.dtype).view(1, 3, 1, 1)
     std = torch.tensor([0.229, 0.224, 0.225], dtype=image.dtype).view(1, 3, 1, 1)
     x = (image - mean) / std
-    features = ref_b5(x, sd) if model_name == "b5_lrn" else ref_lite0(x, sd)
+    if model_name in EFFNET:
+        features = ref_effnet(x, sd, model_name)
+    elif model_name == "mn_lrn":
+        features = ref_mn(x, sd)
+    else:
+        features = ref_lite0(x, sd)
     return ref_decoder(features, sd)
 
 
 # --- tests ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("model_name", ["lite0_lrn", "b5_lrn"])
+@pytest.mark.parametrize("model_name", ALL_MODELS)
 def test_converted_model_predicts_minus_official_log_disparity(model_name):
     official = official_state(model_name)
     model = build_model(model_name).double().eval()  # float64 before loading: no float32 trip
     model.load_state_dict(convert_official_gp2(official, model))
-    image = torch.rand(1, 3, 32, 64, generator=torch.Generator().manual_seed(3)).double()
+    # 64x96: every level > 1 px, so a shifted padding or a wrong tap shows.
+    image = torch.rand(1, 3, 64, 96, generator=torch.Generator().manual_seed(3)).double()
     with torch.no_grad():
         log_disparity = ref_official(image, official, model_name)
         log_depth = model(image)
@@ -276,6 +370,28 @@ def test_converted_model_predicts_minus_official_log_disparity(model_name):
     assert log_disparity.std() > 1e-3 * scale, "a degenerate reference proves nothing"
     # float64 throughout; the only float32 values are the ImageNet mean/std buffers.
     torch.testing.assert_close(log_depth, -log_disparity, rtol=1e-6, atol=1e-6 * scale)
+
+
+# The official README's parameter counts (M), to its precision.
+README_PARAMS_M = {"mn_lrn": 2.4, "lite0_lrn": 3.6, "b0_lrn": 4.2, "b1_lrn": 6.7, "b2_lrn": 8,
+                   "b3_lrn": 11, "b4_lrn": 18, "b5_lrn": 29}  # fmt: skip
+
+
+@pytest.mark.parametrize("model_name", ALL_MODELS)
+def test_parameter_count_is_the_official_readme_s(model_name):
+    millions = sum(p.numel() for p in build_model(model_name).parameters()) / 1e6
+    official = README_PARAMS_M[model_name]
+    assert round(millions, 0 if float(official).is_integer() else 1) == official
+
+
+@pytest.mark.parametrize("model_name", ALL_MODELS)
+def test_converter_script_takes_every_official_model(model_name, tmp_path):
+    src, dst = tmp_path / f"{model_name}4.pth", tmp_path / f"{model_name}.pt"
+    torch.save({k: v.float() if v.is_floating_point() else v
+                for k, v in official_state(model_name).items()}, src)  # fmt: skip
+    script = runpy.run_path(str(REPO / "scripts" / "convert_official.py"))
+    assert script["main"]([str(src), str(dst), "--from", "gp2", "--model", model_name]) == 0
+    assert load_model(dst).config["name"] == model_name
 
 
 def test_every_official_tensor_is_used_once():

@@ -5,10 +5,14 @@ Shapes: image ``[B,3,H,W]`` (already mean/std normalised), H and W multiples of 
 ``r_i = reductions[i]``.
 
 Two kinds:
-- :class:`TimmTaps`: a timm EfficientNet run stem -> blocks by hand, tapping the official GP²
-  levels (timm's ``features_only`` defaults differ: Lite0 /16 is blocks.4 there, blocks.3 here;
-  B5 /2 is blocks.0 there, the stem here). Submodule names equal timm's (``conv_stem``, ``bn1``,
-  ``blocks.*``), so timm ImageNet weights and converted official weights load by name.
+- :class:`TimmTaps`: a timm EfficientNet / MobileNetV2 run stem -> blocks by hand, tapping the
+  official GP² levels (timm's ``features_only`` defaults differ: Lite0 /16 is blocks.4 there,
+  blocks.3 here; B5 /2 is blocks.0 there, the stem here; B0 /16 is the first block of stage 4,
+  as segmentation_models_pytorch 0.1.0 cuts it). Submodule names equal timm's (``conv_stem``,
+  ``bn1``, ``blocks.*``), so timm ImageNet weights and converted official weights load by name.
+  The official B0–B5 encoders (efficientnet-pytorch 0.6.3) pad every conv with TF "SAME"
+  padding fixed for the variant's nominal image size (224 ... 456, all even); on inputs that
+  are multiples of 32 (every stride-2 input even) that is timm's dynamic "SAME" padding.
 - :class:`ConvEncoder`: a light plain-conv encoder for fast CPU experiments, no weights needed.
 """
 
@@ -22,6 +26,8 @@ import torch
 from torch import Tensor, nn
 
 STEM = "stem"
+# A tap: the stem, a stage index (its last block's output) or (stage, block) inside a stage.
+Tap = str | int | tuple[int, int]
 
 
 class TimmTaps(nn.Module):
@@ -31,12 +37,12 @@ class TimmTaps(nn.Module):
     uses them, and the official parameter counts exclude them.
     """
 
-    def __init__(self, timm_name: str, taps: Sequence[str | int], pretrained: str | None = None):
+    def __init__(self, timm_name: str, taps: Sequence[Tap], pretrained: str | None = None):
         super().__init__()
         trunk = _create_timm(timm_name, pretrained)
         self.timm_name = timm_name
         self.taps = tuple(taps)
-        last = max(t for t in self.taps if t != STEM)
+        last = max(t[0] if isinstance(t, tuple) else t for t in self.taps if t != STEM)
         self.conv_stem = trunk.conv_stem
         self.bn1 = trunk.bn1  # timm BatchNormAct2d: BN + the stem activation
         self.blocks = nn.Sequential(*list(trunk.blocks.children())[: last + 1])
@@ -45,9 +51,12 @@ class TimmTaps(nn.Module):
     def forward(self, image: Tensor) -> list[Tensor]:
         x = self.bn1(self.conv_stem(image))
         features = [x] if STEM in self.taps else []
-        for index, block in enumerate(self.blocks):
-            x = block(x)
-            if index in self.taps:
+        for stage_index, stage in enumerate(self.blocks):
+            for block_index, block in enumerate(stage):
+                x = block(x)
+                if (stage_index, block_index) in self.taps:
+                    features.append(x)
+            if stage_index in self.taps:
                 features.append(x)
         return features
 

@@ -2,9 +2,12 @@
 
 Official GP² (SamsungLabs/geometry-preserving-de) layout, a plain state dict of a ``GridNet``:
 - ``branches.0.*``: the encoder. Lite0: geffnet ``tf_efficientnet_lite0`` under ``model.``, whose
-  names equal timm's. B5: smp 0.1.0 / efficientnet-pytorch names (``_conv_stem``, ``_bn0``,
+  names equal timm's. B0–B5: smp 0.1.0 / efficientnet-pytorch names (``_conv_stem``, ``_bn0``,
   ``_blocks.<n>.{_expand_conv,_bn0,_depthwise_conv,_bn1,_se_reduce,_se_expand,_project_conv,
-  _bn2}``) with the 39 blocks numbered flat.
+  _bn2}``) with the blocks numbered flat. MobileNetV2: torchvision's ``features`` regrouped as
+  ``layers.<L>.<j>.*`` (``layers.0`` empty; a level starts at each stride-2 block), the stem
+  ``features.0`` a ``{0: conv, 1: bn}`` and each block's ``conv.*`` a torchvision
+  ``InvertedResidual``.
 - ``branches.1.backbone.*``: the same encoder again (the decoder keeps a reference to it).
 - ``branches.1.up_branch.<k>.0.{adapt,<i>_outvar_dimred}.{0,1}.*``: CRP blocks, k = 0 the
   coarsest level; ``branches.1.adapters.<k>.0.*``: fusion convs, k = 0 from level 5 to 4;
@@ -33,17 +36,33 @@ CONVERTERS: Registry[Callable[[dict[str, Any], nn.Module], dict[str, Tensor]]] =
     "converter"
 )
 
-OFFICIAL_GP2_MODELS = {"lite0_lrn": "lite0", "b5_lrn": "b5"}
+# gp2 preset -> the family of its official encoder layout.
+OFFICIAL_GP2_MODELS = {
+    "mn_lrn": "mn",
+    "lite0_lrn": "lite0",
+    **{f"b{i}_lrn": "effnet" for i in range(6)},
+}
 
 # Encoder parts the official models keep but GP² never runs (head conv, classifier).
 _UNUSED = {
+    "mn": re.compile(r"(?!)"),  # the official MobileNetV2 encoder keeps only what it runs
     "lite0": re.compile(r"model\.(conv_head|bn2|classifier)\."),
-    "b5": re.compile(r"(_conv_head|_bn1|_fc)\."),
+    "effnet": re.compile(r"(_conv_head|_bn1|_fc)\."),
 }
+
+# torchvision MobileNetV2 ``features`` index where each official level L = 1..5 starts (the
+# stem + first block, then a level at each stride-2 block: features 2, 4, 7, 14).
+_MN_LEVEL_STARTS = {1: 0, 2: 2, 3: 4, 4: 7, 5: 14}
+# torchvision InvertedResidual ``conv.*`` -> timm names: without expansion (the first block,
+# timm's DepthwiseSeparableConv) and with it.
+_MN_DS_NAMES = {"0.0": "conv_dw", "0.1": "bn1", "1": "conv_pw", "2": "bn2"}
+_MN_IR_NAMES = {
+    "0.0": "conv_pw", "0.1": "bn1", "1.0": "conv_dw", "1.1": "bn2", "2": "conv_pwl", "3": "bn3",
+}  # fmt: skip
 
 # efficientnet-pytorch MBConv names -> timm names; the BN numbering shifts by one in timm's
 # inverted-residual block (no expansion conv in the first, depthwise-separable stage).
-_B5_BLOCK_NAMES = {
+_EFFNET_BLOCK_NAMES = {
     "_expand_conv": "conv_pw",
     "_bn0": "bn1",
     "_depthwise_conv": "conv_dw",
@@ -53,7 +72,7 @@ _B5_BLOCK_NAMES = {
     "_project_conv": "conv_pwl",
     "_bn2": "bn3",
 }
-_B5_DS_BLOCK_NAMES = {
+_EFFNET_DS_BLOCK_NAMES = {
     "_depthwise_conv": "conv_dw",
     "_bn1": "bn1",
     "_se_reduce": "se.conv_reduce",
@@ -84,7 +103,8 @@ def convert_checkpoint(
 
 @CONVERTERS.register("gp2")
 def convert_official_gp2(state: dict[str, Any], model: nn.Module) -> dict[str, Tensor]:
-    """gp2 state dict for ``model`` (``lite0_lrn``/``b5_lrn``) from an official GP² state dict.
+    """gp2 state dict for ``model`` (a preset of ``OFFICIAL_GP2_MODELS``) from an official GP²
+    state dict.
 
     Raises ``ValueError`` naming every official key that maps nowhere and every gp2 key that
     nothing maps to (and shape mismatches), so a wrong ``--model`` fails loudly.
@@ -158,6 +178,8 @@ def _encoder_key(name: str, family: str, stage_lengths: list[int]) -> str | None
         if not name.startswith("model."):
             return None
         return "backbone." + name.removeprefix("model.")
+    if family == "mn":
+        return _mobilenet_key(name, stage_lengths)
     if name.startswith("_conv_stem."):
         return "backbone.conv_stem." + name.removeprefix("_conv_stem.")
     if name.startswith("_bn0."):
@@ -167,10 +189,28 @@ def _encoder_key(name: str, family: str, stage_lengths: list[int]) -> str | None
         return None
     flat, module, param = int(match[1]), match[2], match[3]
     stage, index = _stage_of(flat, stage_lengths)
-    names = _B5_DS_BLOCK_NAMES if stage == 0 else _B5_BLOCK_NAMES
+    names = _EFFNET_DS_BLOCK_NAMES if stage == 0 else _EFFNET_BLOCK_NAMES
     if stage < 0 or module not in names:
         return None
     return f"backbone.blocks.{stage}.{index}.{names[module]}.{param}"
+
+
+def _mobilenet_key(name: str, stage_lengths: list[int]) -> str | None:
+    """``layers.<L>.<j>.<rest>`` of the official MobileNetV2 encoder -> the timm key."""
+    match = re.fullmatch(r"layers\.(\d+)\.(\d+)\.(.+)\.(\w+)", name)
+    if not match or int(match[1]) not in _MN_LEVEL_STARTS:
+        return None
+    feature = _MN_LEVEL_STARTS[int(match[1])] + int(match[2])
+    inner, param = match[3], match[4]
+    if feature == 0:  # the stem: {0: conv, 1: bn}
+        stem = {"0": "conv_stem", "1": "bn1"}.get(inner)
+        return f"backbone.{stem}.{param}" if stem else None
+    stage, index = _stage_of(feature - 1, stage_lengths)
+    names = _MN_DS_NAMES if stage == 0 else _MN_IR_NAMES
+    module = names.get(inner.removeprefix("conv.")) if inner.startswith("conv.") else None
+    if stage < 0 or module is None:
+        return None
+    return f"backbone.blocks.{stage}.{index}.{module}.{param}"
 
 
 def _decoder_key(name: str, num_levels: int) -> str | None:

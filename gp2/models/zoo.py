@@ -10,19 +10,47 @@ presets the same way; ``gp2.models`` imports every module of the package.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from torch import nn
 
-from gp2.models.backbones import STEM, ConvEncoder, TimmTaps
+from gp2.models.backbones import STEM, ConvEncoder, Tap, TimmTaps
 from gp2.models.lrn import DepthModel, LRNDecoder
 from gp2.registry import MODELS
 
-# The official GP² levels (docs/design.md §5, §10): timm block indices or the stem.
+# The official GP² levels (docs/design.md §5, §10): timm stage indices, (stage, block) or the
+# stem. MobileNetV2: torchvision's features split before each stride-2 block, the last conv
+# left out (timm's mobilenetv2_100 is the same network). B0–B5: segmentation_models_pytorch
+# 0.1.0's cuts (its stage_idxs), whose B0 /16 level is the first block of stage 4.
 LITE0_TAPS = (0, 1, 2, 3, 6)
 B5_TAPS = (STEM, 1, 2, 4, 6)
 LITE0_CHANNELS = [16, 24, 40, 80, 320]
 B5_CHANNELS = [48, 40, 64, 176, 512]
+
+
+@dataclass(frozen=True)
+class OfficialEncoder:
+    """One released GP² encoder: the timm network, its taps and the levels' channels."""
+
+    timm_name: str
+    taps: tuple[Tap, ...]
+    channels: tuple[int, ...]
+
+
+OFFICIAL_ENCODERS = {
+    "mn_lrn": OfficialEncoder("mobilenetv2_100", (0, 1, 2, 4, 6), (16, 24, 32, 96, 320)),
+    "lite0_lrn": OfficialEncoder("tf_efficientnet_lite0", LITE0_TAPS, tuple(LITE0_CHANNELS)),
+    "b0_lrn": OfficialEncoder(
+        "tf_efficientnet_b0", (STEM, 1, 2, (4, 0), 6), (32, 24, 40, 112, 320)
+    ),
+    "b1_lrn": OfficialEncoder("tf_efficientnet_b1", B5_TAPS, (32, 24, 40, 112, 320)),
+    "b2_lrn": OfficialEncoder("tf_efficientnet_b2", B5_TAPS, (32, 24, 48, 120, 352)),
+    "b3_lrn": OfficialEncoder("tf_efficientnet_b3", B5_TAPS, (40, 32, 48, 136, 384)),
+    "b4_lrn": OfficialEncoder("tf_efficientnet_b4", B5_TAPS, (48, 32, 56, 160, 448)),
+    "b5_lrn": OfficialEncoder("tf_efficientnet_b5", B5_TAPS, tuple(B5_CHANNELS)),
+}
 
 
 def build_model(name: str, pretrained: str | None = None, **kw: Any) -> nn.Module:
@@ -53,18 +81,18 @@ def _create_lrn(
     return DepthModel(backbone, LRNDecoder(backbone.channels, num_stages))
 
 
-@MODELS.register("lite0_lrn")
-def lite0_lrn(pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
-    """GP² Lite0-LRN (3.55 M params): timm ``tf_efficientnet_lite0``, levels [16,24,40,80,320]."""
-    encoder = TimmTaps("tf_efficientnet_lite0", LITE0_TAPS, pretrained)
-    return _create_lrn(encoder, num_stages, LITE0_CHANNELS)
+def official_lrn(name: str, pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
+    """A released GP² model ``name`` (a key of :data:`OFFICIAL_ENCODERS`): its encoder with the
+    official taps + the LRN decoder; parameters as the official README (M): mn 2.4, lite0 3.6,
+    b0 4.2, b1 6.7, b2 8, b3 11, b4 18, b5 29. ``pretrained``: timm ImageNet weights of the
+    encoder (a local file)."""
+    spec = OFFICIAL_ENCODERS[name]
+    encoder = TimmTaps(spec.timm_name, spec.taps, pretrained)
+    return _create_lrn(encoder, num_stages, spec.channels)
 
 
-@MODELS.register("b5_lrn")
-def b5_lrn(pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
-    """GP² B5-LRN (28.9 M params): timm ``tf_efficientnet_b5``, levels [48,40,64,176,512]."""
-    encoder = TimmTaps("tf_efficientnet_b5", B5_TAPS, pretrained)
-    return _create_lrn(encoder, num_stages, B5_CHANNELS)
+for _name in OFFICIAL_ENCODERS:
+    MODELS.register(_name)(partial(official_lrn, _name))
 
 
 @MODELS.register("small_lrn")
