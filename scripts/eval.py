@@ -26,6 +26,7 @@ from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, PROTOCOLS, get_protoco
 from gp2.evaluation.evaluator import evaluate_predictions, run_on_dataset
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
 from gp2.evaluation.protocols import GroundTruth
+from gp2.evaluation.reference import REFERENCES, compare_lines, reference_row
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
 from gp2.evaluation.scoring import OrdinalEvaluator
 from gp2.models.io import load_eval_model
@@ -59,6 +60,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )  # fmt: skip
     parser.add_argument("--synthetic-num", type=int, default=None, help="synthetic test images")
     parser.add_argument("--synthetic-size", default=None, metavar="HxW", help="e.g. 240x320")
+    parser.add_argument(
+        "--reference", choices=sorted(REFERENCES),
+        help="print the published row of the model (--checkpoint's preset, --model, or --name) "
+        "beside gp2's numbers, with the difference",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if args.predictions is not None and args.space is None:
@@ -154,6 +160,11 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table({row_name: results}, alignment=args.alignment)
     write_text(args.out / "table.md", table)
     print(table)
+    if args.reference is not None:
+        preset = args.model or getattr(model, "config", {}).get("name") or args.name
+        reference = reference_row(args.reference, preset or "")
+        lines = compare_lines(reference, results) if reference else []
+        print("\n".join(lines) or f"{args.reference} publishes no row for {preset!r}")
     return 0
 
 

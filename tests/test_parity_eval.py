@@ -69,7 +69,9 @@ def test_eth3d_is_scored_on_the_quarter_resolution_gt(tmp_path):
     assert summary["num_samples"] == 3
 
 
-def test_diw_whdr_reaches_summary_and_table(tmp_path):
+def write_diw_predictions(tmp_path: Path) -> dict:
+    """The DIW fixture under ``tmp_path/diw`` and disparity predictions under ``tmp_path/pred``
+    that order images 0 and 1 right, image 2 wrongly (WHDR 1/3)."""
     truth = write_diw(tmp_path / "diw")
     (tmp_path / "pred" / "diw").mkdir(parents=True)
     for k, sample_id in enumerate(truth["ids"]):
@@ -79,6 +81,11 @@ def test_diw_whdr_reaches_summary_and_table(tmp_path):
         a_nearer = (rel < 0) != (k == 2)
         disparity[(ya, xa) if a_nearer else (yb, xb)] = 2.0
         np.save(tmp_path / "pred" / "diw" / f"{sample_id}.npy", disparity)
+    return truth
+
+
+def test_diw_whdr_reaches_summary_and_table(tmp_path):
+    write_diw_predictions(tmp_path)
     summary = _eval(tmp_path, "diw", truth["root"], "disparity")
     assert summary["headline"] == "whdr"
     assert summary["scale_shift"]["whdr"] == pytest.approx(1 / 3)

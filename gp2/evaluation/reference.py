@@ -1,0 +1,82 @@
+"""Published numbers to compare a run with: the official GP² README's table, as data.
+
+Source: the README of the official GP² release, SamsungLabs/geometry-preserving-de
+(https://github.com/SamsungLabs/geometry-preserving-de, "Model zoo" table): for each released
+model NYU and TUM δ>1.25 error (%), Sintel and ETH3D relative error, DIW WHDR (%). Its
+``eval.py`` prints them as the UTS numbers (log-space median alignment = gp2's ``scale``);
+here they are stored in gp2's units (fractions, the headline metric of each protocol).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from gp2.evaluation.protocols import get_protocol
+from gp2.structures import Alignment
+
+OFFICIAL_README = "SamsungLabs/geometry-preserving-de README, model zoo table"
+# Columns of the README's table, in its order, and the factor from its unit to gp2's.
+_COLUMNS = (("nyu", 0.01), ("tum", 0.01), ("sintel", 1.0), ("diw", 0.01), ("eth3d", 1.0))
+_README_ROWS = {
+    "mn_lrn": (14.64, 15.13, 0.360, 15.02, 0.191),
+    "lite0_lrn": (14.15, 14.41, 0.354, 14.59, 0.177),
+    "b0_lrn": (13.84, 15.95, 0.330, 13.15, 0.168),
+    "b1_lrn": (12.80, 15.03, 0.315, 12.71, 0.179),
+    "b2_lrn": (13.04, 15.36, 0.304, 13.06, 0.168),
+    "b3_lrn": (12.35, 14.38, 0.343, 12.95, 0.176),
+    "b4_lrn": (11.92, 13.55, 0.346, 12.81, 0.164),
+    "b5_lrn": (10.64, 13.05, 0.328, 12.56, 0.154),
+}
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A published row: ``values[dataset]`` of the protocol's headline metric, under
+    ``alignment``, for the gp2 preset ``model``; ``source`` says where it was published."""
+
+    model: str
+    values: Mapping[str, float]
+    alignment: Alignment
+    source: str
+
+
+REFERENCES: dict[str, dict[str, Reference]] = {
+    "official": {
+        model: Reference(
+            model,
+            {name: value * factor for (name, factor), value in zip(_COLUMNS, row)},
+            Alignment.SCALE,
+            OFFICIAL_README,
+        )
+        for model, row in _README_ROWS.items()
+    }
+}
+
+
+def reference_row(source: str, model: str) -> Reference | None:
+    """The published row of ``model`` in ``source`` (``"official"``), None if it has none;
+    ``KeyError`` for an unknown source."""
+    if source not in REFERENCES:
+        raise KeyError(f"unknown reference {source!r}; known: {', '.join(REFERENCES)}")
+    return REFERENCES[source].get(model)
+
+
+def compare_lines(reference: Reference, results: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """One line per dataset of ``results`` (summary.json content) the reference has: its
+    headline metric, gp2's value under the reference's alignment, the published one and the
+    difference (gp2 minus published)."""
+    lines = [f"reference: {reference.model} from {reference.source} ({reference.alignment.value})"]
+    for dataset, summary in results.items():
+        if dataset not in reference.values:
+            continue
+        metric = get_protocol(dataset).headline
+        ours = summary.get(reference.alignment.value, {}).get(metric)
+        published = reference.values[dataset]
+        shown = "–" if ours is None else f"{ours:.4f}"
+        diff = "–" if ours is None else f"{ours - published:+.4f}"
+        lines.append(
+            f"  {dataset:8s} {metric:10s} gp2 {shown}  official {published:.4f}  diff {diff}"
+        )
+    return lines
