@@ -85,7 +85,7 @@ def write_diw_predictions(tmp_path: Path) -> dict:
 
 
 def test_diw_whdr_reaches_summary_and_table(tmp_path):
-    write_diw_predictions(tmp_path)
+    truth = write_diw_predictions(tmp_path)
     summary = _eval(tmp_path, "diw", truth["root"], "disparity")
     assert summary["headline"] == "whdr"
     assert summary["scale_shift"]["whdr"] == pytest.approx(1 / 3)
