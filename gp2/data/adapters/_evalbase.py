@@ -1,7 +1,8 @@
 """What the evaluation adapters share: the metric-depth base, the completeness report, readers.
 
-Every evaluation adapter (nyu, tum, sintel, eth3d, ibims1, stanford2d3ds) serves metric depth in
-metres with the raw valid mask of its dataset (finite, > 0, the dataset's own invalid markers and
+Every evaluation adapter (nyu, tum, sintel, eth3d, eth3d_raw, ibims1, stanford2d3ds; diw serves
+an ordinal pair instead, see its module) serves metric depth in metres with the raw valid mask of
+its dataset (finite, > 0, the dataset's own invalid markers and
 masks). The protocol's cap and border crop are *not* applied here: the class attribute
 ``protocol`` names the row of the evaluator's protocol table that applies them.
 
