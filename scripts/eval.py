@@ -1,6 +1,6 @@
 """Score a gp2 model, or saved predictions of any method, under the official GP² protocol.
 
-    python scripts/eval.py --datasets tum nyu sintel eth3d ibims1 --root nyu=DIR --root tum=DIR ...
+    python scripts/eval.py --datasets tum nyu sintel diw eth3d ibims1 --root nyu=DIR ...
         (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
         --out OUT [--split test] [--max-samples N] [--allow-partial]
 
@@ -23,9 +23,12 @@ import torch
 
 from gp2.data.evalsets import open_eval_dataset
 from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, PROTOCOLS, get_protocol
-from gp2.evaluation.evaluator import evaluate_predictions
+from gp2.evaluation.evaluator import evaluate_predictions, run_on_dataset
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
+from gp2.evaluation.protocols import GroundTruth
+from gp2.evaluation.reference import REFERENCES, compare_lines, reference_row
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
+from gp2.evaluation.scoring import OrdinalEvaluator
 from gp2.models.io import load_eval_model
 
 ALIGNMENT_CHOICES = ("default", *(a.value for a in ALIGNMENTS))
@@ -57,6 +60,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )  # fmt: skip
     parser.add_argument("--synthetic-num", type=int, default=None, help="synthetic test images")
     parser.add_argument("--synthetic-size", default=None, metavar="HxW", help="e.g. 240x320")
+    parser.add_argument(
+        "--reference", choices=sorted(REFERENCES),
+        help="print the published row of the model (--checkpoint's preset, --model, or --name) "
+        "beside gp2's numbers, with the difference",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if args.predictions is not None and args.space is None:
@@ -113,11 +121,16 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
     writers = []
     if args.save_predictions is not None:
         writers.append(PredictionWriter(args.save_predictions, name))
-    summary = evaluate_predictions(
-        dataset, predictor, space, protocol, device=args.device, batch_size=args.batch_size,
-        progress=not args.no_progress, max_samples=args.max_samples, return_rows=True,
-        consumers=writers,
-    )  # fmt: skip
+    loop = {"device": args.device, "batch_size": args.batch_size, "progress": not args.no_progress,
+            "max_samples": args.max_samples}  # fmt: skip
+    if protocol.ground_truth is GroundTruth.ORDINAL:  # DIW: WHDR of ordinal pairs
+        ordinal = OrdinalEvaluator(protocol, space)
+        run_on_dataset(dataset, predictor, space, protocol, [ordinal, *writers], **loop)
+        summary = {**ordinal.evaluate(), "rows": ordinal.rows}
+    else:
+        summary = evaluate_predictions(
+            dataset, predictor, space, protocol, return_rows=True, consumers=writers, **loop
+        )
     rows = summary.pop("rows")
     if args.max_samples is not None and args.max_samples < len(dataset):
         note = (note + "; " if note else "") + f"first {args.max_samples} of {len(dataset)} samples"
@@ -147,6 +160,11 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table({row_name: results}, alignment=args.alignment)
     write_text(args.out / "table.md", table)
     print(table)
+    if args.reference is not None:
+        preset = args.model or getattr(model, "config", {}).get("name") or args.name
+        reference = reference_row(args.reference, preset or "")
+        lines = compare_lines(reference, results) if reference else []
+        print("\n".join(lines) or f"{args.reference} publishes no row for {preset!r}")
     return 0
 
 

@@ -4,8 +4,9 @@ The path, in order, each step once:
 
 1. :func:`prepare_sample`: check the GT is depth and crop the protocol's border;
 2. :func:`frame_prediction`: check the prediction (space, shape, aspect, values) and resize it
-   bilinearly, in its own space, to the GT (log space for a log-depth model, as the official
-   GP² code);
+   bilinearly to the GT, as the official GP² code does: in its own space for the scale
+   alignment (log space for a log-depth model) and in disparity for the scale-and-shift one
+   (the official ``pred.exp()`` path), a :class:`FramedPrediction` carrying both;
 3. :func:`align_framed`: align it both ways on the protocol's valid pixels
    (``Alignment.SCALE``: median scale in log depth; ``Alignment.SCALE_SHIFT``: least-squares
    scale and shift in disparity), giving a :class:`ScoredSample`;
@@ -27,9 +28,21 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gp2.evaluation.metrics import POINT_METRICS, depth_metrics, disparity_shift_error
+from gp2.evaluation.metrics import (
+    POINT_METRICS,
+    depth_metrics,
+    disparity_shift_error,
+    ordinal_errors,
+    whdr,
+)
 from gp2.evaluation.planarity import planarity_error, right_angle_error
-from gp2.evaluation.protocols import Protocol, crop_border, crop_border_sample, valid_mask
+from gp2.evaluation.protocols import (
+    GroundTruth,
+    Protocol,
+    crop_border,
+    crop_border_sample,
+    valid_mask,
+)
 from gp2.geometry import (
     align_disparity_to_depth,
     depth_to_disparity,
@@ -147,6 +160,29 @@ def check_prediction(
         )
 
 
+class FramedPrediction(Tensor):
+    """A prediction at the GT's size, in its own space (resized there), that also carries
+    ``disparity``: the disparity the prediction stands for, resized *in disparity* (what the
+    scale-and-shift alignment fits, as the official GP² code's UTSS metrics do). It is a
+    tensor so that every consumer of framed maps (a prediction writer) keeps working; the
+    extra map is lost by any tensor operation, and :func:`align_framed` then derives the
+    disparity from the own-space map (the same when no resize happened)."""
+
+    disparity: Tensor | None
+
+
+def as_framed(values: Tensor, disparity: Tensor) -> FramedPrediction:
+    """``values`` as a :class:`FramedPrediction` carrying ``disparity``."""
+    framed = values.as_subclass(FramedPrediction)
+    framed.disparity = disparity
+    return framed
+
+
+def disparity_of(values: Tensor, space: PredictionSpace | str) -> Tensor:
+    """The disparity a (checked) prediction in ``space`` stands for (up to its unknowns)."""
+    return log_depth_and_disparity(values, space)[1]
+
+
 def frame_prediction(
     values: Tensor,
     space: PredictionSpace | str,
@@ -170,7 +206,8 @@ def frame_prediction(
         values = crop_border(resize_prediction(values, frame_size), crop)
     if device is not None:
         values = values.to(device)
-    return resize_prediction(values, gt_size)
+    disparity = resize_prediction(disparity_of(values, space), gt_size)
+    return as_framed(resize_prediction(values, gt_size), disparity)
 
 
 # --- 3. alignment --------------------------------------------------------------------------------
@@ -228,11 +265,16 @@ def align_framed(
     values: Tensor, space: PredictionSpace | str, sample: Sample, protocol: Protocol
 ) -> ScoredSample:
     """Both alignments of a framed prediction (``[1,1,H,W]`` from :func:`frame_prediction`) to
-    its sample's GT, on the prediction's device."""
+    its sample's GT, on the prediction's device: the scale one from the map resized in its own
+    space, the scale-and-shift one from the disparity resized in disparity."""
+    framed_disparity = getattr(values, "disparity", None)
+    values = values.as_subclass(Tensor)
     device = values.device
     depth_gt = sample["target"][None].float().to(device)
     valid = valid_mask(depth_gt, sample["mask"][None].to(device), protocol)
     log_depth, disparity = log_depth_and_disparity(values, space)
+    if framed_disparity is not None:
+        disparity = framed_disparity.as_subclass(Tensor).to(device)
     aligned = {
         Alignment.SCALE: align_scale(log_depth, depth_gt, valid),
         Alignment.SCALE_SHIFT: align_scale_shift(disparity, depth_gt, valid, protocol.depth_cap),
@@ -368,3 +410,55 @@ def score_prediction(
     prepared sample: :func:`frame_prediction`, :func:`align_framed`, :func:`score_aligned`."""
     values = frame_prediction(prediction, space, sample, frame)
     return score_aligned(align_framed(values, space, sample, protocol), row_hooks)
+
+
+# --- ordinal ground truth (DIW) ------------------------------------------------------------------
+
+
+def ordinal_row(values: Tensor, space: PredictionSpace | str, sample: Sample) -> dict[str, Any]:
+    """The row of one framed prediction (from :func:`frame_prediction`) of a sample with ordinal
+    GT (``sample["ordinal"]``, ``[N,5]``, see ``gp2.evaluation.metrics.PAIR_FIELDS``):
+    ``<alignment>_whdr``, the fraction of its pairs ordered wrongly. Both alignments keep the
+    order, so ``scale`` reads the map resized in its own space (the official UTS path, on
+    log-disparity), ``scale_shift`` the disparity resized in disparity (the UTSS path)."""
+    framed_disparity = getattr(values, "disparity", None)
+    values = values.as_subclass(Tensor)
+    log_depth, disparity = log_depth_and_disparity(values, space)
+    if framed_disparity is not None:
+        disparity = framed_disparity.as_subclass(Tensor)
+    pairs = sample["ordinal"]
+    per_alignment = {Alignment.SCALE: -log_depth, Alignment.SCALE_SHIFT: disparity}
+    row: dict[str, Any] = {"id": sample["id"], "num_valid": int(pairs.reshape(-1, 5).shape[0])}
+    for alignment, nearer_is_larger in per_alignment.items():
+        errors = ordinal_errors(nearer_is_larger, pairs)
+        row[f"{alignment.value}_whdr"] = float(errors.mean())
+    return row
+
+
+class OrdinalEvaluator:
+    """Rows and summary of a dataset with ordinal GT (``GroundTruth.ORDINAL``): a consumer of
+    ``gp2.evaluation.evaluator.run_on_dataset`` (reset/process/evaluate) whose summary has the
+    dense one's shape (``{"scale": {"whdr": v}, "scale_shift": {...}, "extra": {}, ...}``).
+    WHDR averages every image's pairs (the official code counts every image)."""
+
+    def __init__(self, protocol: Protocol, space: PredictionSpace | str) -> None:
+        if protocol.ground_truth is not GroundTruth.ORDINAL:
+            raise ValueError(f"protocol {protocol.name} has {protocol.ground_truth.value} GT")
+        self.protocol, self.space = protocol, PredictionSpace(space)
+        self.rows: list[dict[str, Any]] = []
+
+    def reset(self) -> None:
+        self.rows = []
+
+    def process(self, sample: Sample, prediction: Tensor) -> None:
+        self.rows.append(ordinal_row(prediction, self.space, sample))
+
+    def evaluate(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {
+            a.value: {"whdr": whdr([r[f"{a.value}_whdr"] for r in self.rows])} for a in ALIGNMENTS
+        }
+        summary["extra"] = {}
+        summary["num_samples"] = summary["num_scored"] = len(self.rows)
+        summary["default_alignment"] = DEFAULT_ALIGNMENT[self.space].value
+        summary["headline"] = self.protocol.headline
+        return summary
