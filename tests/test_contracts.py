@@ -38,6 +38,9 @@ NO_GRADIENT_AT_INIT = {
     # branch in front of it learns only once that BN's weight moves.
     "leres_resnext101": re.compile(r"backbone\.layer\d\.\d+\.(conv[123]|bn[12])\."),
 }
+# The training loss is invariant to a constant shift of log depth, so a bias added to the
+# output has a gradient that is zero up to rounding: exactly 0.0 for some presets (b0_lrn).
+ZERO_UP_TO_ROUNDING = re.compile(r"^decoder\.head\.bias$")
 
 
 def _built(name: str) -> torch.nn.Module:
@@ -75,6 +78,9 @@ def test_model_trains_through_a_depth_loss(name):
         assert param.grad is not None, f"{key} is not in the graph"
         assert torch.isfinite(param.grad).all(), key
         expect_zero = no_gradient is not None and no_gradient.search(key) is not None
+        if ZERO_UP_TO_ROUNDING.search(key):
+            assert float(param.grad.abs().sum()) < 1e-6, key
+            continue
         assert (param.grad.abs().sum() == 0) == expect_zero, key
 
 

@@ -89,13 +89,27 @@ def test_predictions_mode_reproduces_checkpoint_mode(world):
     out = world["base"] / "pred_out"
     argv = [*world["common"], "--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
     assert eval_script.main([*argv, "--out", str(out), "--no-progress"]) == 0
+    # A saved map holds log depth at the GT size, so the scale-only scores replay exactly; the
+    # scale-and-shift ones and the disparity-shift error were fitted to the network's disparity
+    # resized in disparity (the official pred.exp() path), which a GT-size file cannot replay.
     for name in DATASETS:
-        assert _csv(out / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
+        assert _scale_columns(_csv(out / f"{name}.csv")) == _scale_columns(
+            _csv(world["out"] / f"{name}.csv")
+        ), name
     a = json.loads((out / "summary.json").read_text())
     b = json.loads((world["out"] / "summary.json").read_text())
-    assert {k: (v["scale"], v["scale_shift"]) for k, v in a.items()} == {
-        k: (v["scale"], v["scale_shift"]) for k, v in b.items()
-    }
+    assert {k: v["scale"] for k, v in a.items()} == {k: v["scale"] for k, v in b.items()}
+
+
+def _scale_columns(rows):
+    return [
+        {
+            k: v
+            for k, v in r.items()
+            if not k.startswith("scale_shift_") and k != "disparity_shift_err"
+        }
+        for r in rows
+    ]
 
 
 def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):

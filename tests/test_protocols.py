@@ -93,7 +93,13 @@ def test_border_crop_cuts_maps_and_moves_the_principal_point():
 def test_low_resolution_log_depth_is_upsampled_bilinearly_in_log_space():
     low = torch.log(torch.rand(1, 6, 8) + 1.0)
     up = F.interpolate(low[None], size=(24, 32), mode="bilinear", align_corners=False)
-    assert _score(low, "log_depth") == _score(up[0], "log_depth")
+    row_low, row_up = _score(low, "log_depth"), _score(up[0], "log_depth")
+    scale = [k for k in row_low if k.startswith("scale_") and not k.startswith("scale_shift_")]
+    assert scale and {k: row_low[k] for k in scale} == {k: row_up[k] for k in scale}
+    # The scale-and-shift metrics upsample in disparity, as the official code's pred.exp().
+    disparity = torch.exp(-low)[None]
+    up_disparity = F.interpolate(disparity, size=(24, 32), mode="bilinear", align_corners=False)
+    assert row_low["scale_shift_rel"] == _score(up_disparity[0], "disparity")["scale_shift_rel"]
     # Upsampling the same prediction in depth space is a different (arithmetic) mean.
     assert (
         _score(torch.exp(low), "depth")["scale_shift_rel"]

@@ -219,7 +219,21 @@ def test_saved_predictions_reproduce_the_run(tmp_path):
         dataset, file_predictor(tmp_path, "nyu"), "log_depth", "nyu", progress=False,
         return_rows=True,
     )  # fmt: skip
-    assert again["rows"] == first["rows"]
+
+    # Scale-only scores replay exactly from the saved GT-size log depth; the scale-and-shift
+    # ones and the disparity-shift error were fitted to the network's disparity resized in
+    # disparity, which the file cannot hold.
+    def scale_only(rows):
+        return [
+            {
+                k: v
+                for k, v in r.items()
+                if not k.startswith("scale_shift_") and k != "disparity_shift_err"
+            }
+            for r in rows
+        ]
+
+    assert scale_only(again["rows"]) == scale_only(first["rows"])
 
 
 # --- datasets ------------------------------------------------------------------------------------
