@@ -174,7 +174,12 @@ class TrainConfig:
     keep_last: int = 3
     """How many step_*.pt checkpoints to keep besides last.pt and best.pt (0: none)."""
     resume: str = "auto"
-    """auto: continue from run_dir/last.pt if it exists; never: start fresh; or a .pt path."""
+    """auto: continue from run_dir/last.pt if it exists (or, when it is corrupt, the newest
+    readable step_*.pt); never: start fresh; or a .pt path."""
+    resume_changes: Literal["refuse", "allow"] = "refuse"
+    """A resumed checkpoint recorded another config (beyond run length and logging): refuse,
+    listing the changed keys, or allow and apply the new settings (the new lr goes into the
+    optimizer)."""
     max_consecutive_nonfinite: int = 20
     """Abort after this many consecutive steps with a non-finite loss or gradient."""
     progress: bool = True

@@ -12,6 +12,7 @@ samples as UTS and the rest as UTSS (the ablation of §9) is the wrapper
 
 from __future__ import annotations
 
+import os
 import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -23,6 +24,7 @@ import torch
 from gp2.data.io import SampleReadError
 from gp2.data.manifest import read_manifest, resolve_manifest
 from gp2.geometry import depth_to_disparity
+from gp2.paths import PathEscapeError, check_relative_name, contained
 from gp2.structures import Sample, Supervision, TargetKind
 
 SUPERVISIONS = tuple(kind.value for kind in Supervision)
@@ -30,6 +32,38 @@ TARGET_KINDS = tuple(kind.value for kind in TargetKind)
 Transform = Callable[[Sample, np.random.Generator], Sample]
 # What a dataset's ``read`` returns: numpy arrays (and plain values) before to_sample.
 RawSample = dict[str, Any]
+
+
+class SkipLog:
+    """Appends ``dataset<TAB>path<TAB>reason`` lines naming each unreadable sample skipped.
+
+    One ``O_APPEND`` write per line, so loader workers (separate processes holding a pickled
+    copy) can share the file without interleaving.
+    """
+
+    HEADER = "dataset\tpath\treason\n"
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def record(self, dataset: str, path: str | Path, reason: str) -> None:
+        fields = (dataset, str(path), reason)
+        line = "\t".join(" ".join(str(f).split()) for f in fields) + "\n"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            if os.fstat(fd).st_size == 0:
+                line = self.HEADER + line
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+
+    def entries(self) -> list[tuple[str, str, str]]:
+        """``(dataset, path, reason)`` per recorded skip, in order (repeats included)."""
+        if not self.path.is_file():
+            return []
+        lines = self.path.read_text(encoding="utf-8").splitlines()[1:]
+        return [tuple(line.split("\t", 2)) for line in lines if line.count("\t") >= 2]
 
 
 def stable_seed(*parts: object) -> int:
@@ -59,6 +93,8 @@ class DepthDataset(torch.utils.data.Dataset):
     columns: ClassVar[tuple[str, ...]] = ("image", "depth")
     path_columns: ClassVar[tuple[str, ...] | None] = None  # default: all columns are paths
     expected_counts: ClassVar[dict[str, int]] = {}
+    skip_log: SkipLog | None = None
+    """Where skipped samples are named (the trainer sets ``run_dir/skipped.tsv``)."""
 
     def __init__(
         self,
@@ -101,8 +137,9 @@ class DepthDataset(torch.utils.data.Dataset):
     # --- the contract ----------------------------------------------------------------------
 
     def path(self, row: dict[str, str], column: str) -> Path:
-        """Absolute path of ``column`` in ``row``."""
-        return (self.root or Path(".")) / row[column]
+        """Path of ``column`` in ``row`` under the root; ``PathEscapeError`` when the manifest's
+        name would reach outside it (``..``, absolute, a symlink out; ``gp2.paths``)."""
+        return contained(self.root or Path("."), row[column], f"{self.name} {column}")
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -132,9 +169,14 @@ class DepthDataset(torch.utils.data.Dataset):
             try:
                 sample = self._load(positions[at], wanted)
                 break
+            except PathEscapeError:
+                raise  # a hostile manifest is not bad data to skip
             except (SampleReadError, OSError, ValueError, KeyError) as err:
+                named = _with_path(err, self, positions[at])
                 if self.on_error == "raise" or num_skipped + 1 >= min(len(positions), 64):
-                    raise _with_path(err, self, positions[at]) from err
+                    raise named from err
+                if self.skip_log is not None:
+                    self.skip_log.record(self.name, *_path_and_reason(named))
                 num_skipped += 1
         if self.transform is not None:
             sample = self.transform(sample, rng)
@@ -156,15 +198,29 @@ class DepthDataset(torch.utils.data.Dataset):
         missing = [c for c in self.columns if c not in parsed.columns]
         if missing:
             raise ValueError(f"{path}: manifest lacks columns {missing}; expected {self.columns}")
-        if check_files and self.root is not None:
-            for line_no, row in enumerate(parsed.rows, start=1):
-                for column in self.path_columns or self.columns:
-                    if row[column] and not self.path(row, column).exists():
-                        raise FileNotFoundError(
-                            f"{path}: sample {line_no} ({column}): {self.path(row, column)} is "
-                            f"missing. Is the download complete? Re-run make_manifest.py."
-                        )
+        lines = zip(parsed.line_numbers, parsed.rows, strict=True)
+        for index, (line_no, row) in enumerate(lines, start=1):
+            for column in self.path_columns or self.columns:
+                if row[column]:
+                    where = f"{path}:{line_no}: sample {index}"
+                    self._check_row_path(row, column, where, check_files)
         return parsed.rows
+
+    def _check_row_path(self, row: dict[str, str], column: str, where: str, exists: bool) -> None:
+        """The containment rule on one manifest entry (resolved when ``exists`` asks for the
+        file anyway), then that the file is there; errors name the manifest line."""
+        try:
+            if not (exists and self.root is not None):
+                check_relative_name(row[column], f"{self.name} {column}")
+                return
+            file = self.path(row, column)
+        except PathEscapeError as err:
+            raise PathEscapeError(f"{where}: {err}") from None
+        if not file.exists():
+            raise FileNotFoundError(
+                f"{where} ({column}): {file} is missing. Is the download complete? "
+                f"Re-run make_manifest.py."
+            )
 
     def _check_supervision(self, supervision: str | None) -> str:
         """The supervision to serve (a ``Supervision`` value); impossible conversions raise."""
@@ -200,7 +256,17 @@ def _with_path(err: Exception, dataset: DepthDataset, position: int) -> Exceptio
     if isinstance(err, SampleReadError):
         return err
     row = dataset.rows[position]
-    return SampleReadError(dataset.path(row, dataset.columns[0]), f"{type(err).__name__}: {err}")
+    try:
+        where: Path | str = dataset.path(row, dataset.columns[0])
+    except PathEscapeError:
+        where = row[dataset.columns[0]]
+    return SampleReadError(where, f"{type(err).__name__}: {err}")
+
+
+def _path_and_reason(err: Exception) -> tuple[str, str]:
+    path = getattr(err, "path", None)
+    reason = getattr(err, "reason", None)
+    return (str(path) if path is not None else "?"), str(reason if reason is not None else err)
 
 
 def to_sample(

@@ -40,6 +40,8 @@ class Manifest:
     rows: list[dict[str, str]]
     header: dict[str, str] = field(default_factory=dict)
     path: Path | None = None
+    line_numbers: list[int] = field(default_factory=list)
+    """The file line of each row (1-based), so errors can name the line."""
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -79,6 +81,7 @@ def read_manifest(path: str | Path) -> Manifest:
     path = Path(path)
     header: dict[str, str] = {}
     rows: list[dict[str, str]] = []
+    line_numbers: list[int] = []
     columns: tuple[str, ...] = ()
     for line_no, line in enumerate(path.read_text().splitlines(), start=1):
         if not line.strip():
@@ -98,6 +101,7 @@ def read_manifest(path: str | Path) -> Manifest:
                 f"{columns}, got {len(values)}"
             )
         rows.append(dict(zip(columns, values)))
+        line_numbers.append(line_no)
     count = header.get("count")
     if count is not None and int(count) != len(rows):
         raise ValueError(f"{path}: header says count {count} but holds {len(rows)} samples")
@@ -108,6 +112,7 @@ def read_manifest(path: str | Path) -> Manifest:
         rows=rows,
         header=header,
         path=path,
+        line_numbers=line_numbers,
     )
 
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 import os
 import random
 import shutil
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from gp2.fileio import atomic_path
+from gp2.fileio import atomic_path, orphaned_temp_files
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -52,6 +53,7 @@ class CheckpointManager:
     def __init__(self, run_dir: str | Path, keep_last: int = 3) -> None:
         self.run_dir = Path(run_dir)
         self.keep_last = keep_last
+        self.last_written: Path | None = None
 
     @property
     def last(self) -> Path:
@@ -62,18 +64,50 @@ class CheckpointManager:
         return self.run_dir / BEST
 
     def save(self, state: dict[str, Any], step: int, *, periodic: bool = False) -> Path:
-        """Write ``last.pt`` (and a kept ``step_*.pt`` copy when ``periodic``)."""
-        save_checkpoint(self.last, state)
+        """Write ``last.pt`` (and a kept ``step_*.pt`` copy when ``periodic``); returns the
+        file written. The copies are links to that file, never to whatever ``last.pt`` is by
+        the time of linking."""
+        written = self.last
         if periodic and self.keep_last > 0:
-            _link_or_copy(self.last, self.run_dir / f"step_{step:08d}.pt")
+            written = self.run_dir / f"step_{step:08d}.pt"
+            save_checkpoint(written, state)
+            _link_or_copy(written, self.last)
             for old in self.step_checkpoints()[: -self.keep_last]:
                 old.unlink(missing_ok=True)
-        return self.last
+        else:
+            save_checkpoint(self.last, state)
+        self.last_written = written
+        return written
 
     def save_best(self) -> Path:
-        """Make ``best.pt`` a copy of the ``last.pt`` just written."""
-        _link_or_copy(self.last, self.best)
+        """Make ``best.pt`` a copy of the checkpoint this manager wrote last."""
+        _link_or_copy(self.last_written or self.last, self.best)
         return self.best
+
+    def load_resumable(self, map_location: str | torch.device = "cpu") -> tuple[dict, Path]:
+        """``last.pt``, or when it cannot be read the newest loadable ``step_*.pt`` (with a
+        warning naming both); the error about ``last.pt`` when none can be read."""
+        try:
+            return load_checkpoint(self.last, map_location), self.last
+        except ValueError as err:
+            for candidate in reversed(self.step_checkpoints()):
+                try:
+                    state = load_checkpoint(candidate, map_location)
+                except ValueError:
+                    continue
+                warnings.warn(
+                    f"{self.last} cannot be read ({err}); resuming from {candidate} instead",
+                    stacklevel=2,
+                )
+                return state, candidate
+            raise
+
+    def remove_orphaned_temp_files(self) -> list[Path]:
+        """Delete the temp files a killed writer left in the run directory; returns them."""
+        orphans = orphaned_temp_files(self.run_dir) if self.run_dir.is_dir() else []
+        for orphan in orphans:
+            orphan.unlink(missing_ok=True)
+        return orphans
 
     def step_checkpoints(self) -> list[Path]:
         """The kept ``step_*.pt`` files, oldest first."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import difflib
 import math
 import random
 import re
@@ -29,8 +30,9 @@ from torch.utils.data import Dataset
 from torch.utils.tensorboard import SummaryWriter
 from tqdm.auto import tqdm
 
-from gp2.config import Config, ConfigError, resolve_root, save_config, to_dict
+from gp2.config import Config, ConfigError, from_dict, resolve_root, save_config, to_dict
 from gp2.data import build_dataset
+from gp2.data.base import SkipLog
 from gp2.data.loader import build_train_loader
 from gp2.data.transforms import build_train_transform
 from gp2.engine import distributed
@@ -42,7 +44,10 @@ from gp2.engine.checkpoint import (
 )
 from gp2.engine.optim import build_optimizer, build_schedule
 from gp2.engine.precision import Precision
+from gp2.engine.runlock import RunLock
 from gp2.evaluation import evaluate_model
+from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS
+from gp2.evaluation.protocols import get_protocol
 from gp2.evaluation.report import depth_triptych_rows
 from gp2.geometry import disparity_to_depth, log_depth_to_depth
 from gp2.losses import build_loss
@@ -56,6 +61,22 @@ class TrainingError(RuntimeError):
 
 # A dataset's skipped share is only judged once this many reads were attempted from it.
 MIN_READS_FOR_SKIP_CHECK = 50
+SKIPPED_FILE = "skipped.tsv"
+# Config keys a resume may change without train.resume_changes=allow: run length and logging
+# (and settings no step reads). Dotted prefixes.
+RESUMABLE_CHANGES = (
+    "train.max_steps",
+    "train.run_dir",
+    "train.resume",
+    "train.resume_changes",
+    "train.log_every",
+    "train.image_every",
+    "train.save_every",
+    "train.keep_last",
+    "train.progress",
+    "eval.every",
+    "demo",
+)
 
 
 @dataclasses.dataclass
@@ -84,11 +105,23 @@ class Trainer:
         self.cfg = cfg
         for spec in cfg.data.train + cfg.eval.sets:  # a missing root fails before any building
             resolve_root(cfg.data, spec)
+        _check_eval_config(cfg)
         self.dist = distributed.setup(cfg.train.device)
+        self.run_dir = Path(cfg.train.run_dir)
+        self.lock = RunLock(self.run_dir)
+        if self.dist.is_main:
+            self.lock.acquire()
+        try:
+            self._build(cfg)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _build(self, cfg: Config) -> None:
         if cfg.train.num_threads > 0:
             torch.set_num_threads(cfg.train.num_threads)
         self.device = self.dist.device
-        self.run_dir = Path(cfg.train.run_dir)
+        self.skip_log = SkipLog(self.run_dir / SKIPPED_FILE)
         self.batch_size = distributed.per_rank_batch_size(
             cfg.train.batch_size, self.dist.world_size
         )
@@ -109,11 +142,18 @@ class Trainer:
         self.precision = Precision(cfg.train.precision, self.device.type)
         self.loader = self._build_loader()
         self.state = TrainState()
+        self._saved_step: int | None = None
         self.checkpoints = CheckpointManager(self.run_dir, cfg.train.keep_last)
+        if self.dist.is_main:
+            for orphan in self.checkpoints.remove_orphaned_temp_files():
+                print(f"removed {orphan}, left by a process killed while writing it")
         _seed_everything(cfg.train.seed + self.dist.rank)
         self._resume()
         self.ddp_model = self._wrap_ddp()
-        self.eval_sets: dict[str, Dataset] | None = None
+        # Built now so that a typo in an eval set fails before step 1, not after the last.
+        self.eval_sets: dict[str, Dataset] | None = (
+            self._build_eval_sets() if self.dist.is_main and cfg.eval.sets else None
+        )
         self.writer: SummaryWriter | None = None
         self.last_metrics: dict[str, Any] = {}
         self.timings: list[tuple[float, float]] = []  # (data wait s, whole step s) per step
@@ -135,16 +175,19 @@ class Trainer:
 
     def _build_loader(self):
         data = self.cfg.data
-        datasets = [
-            build_dataset(
-                spec.name,
-                resolve_root(data, spec),
-                spec.split,
-                on_error=data.on_error,
-                **spec.options,
-            )
-            for spec in data.train
-        ]
+        datasets = []
+        for i, spec in enumerate(data.train):
+            with _config_key(f"data.train.{i}.options ({spec.name})"):
+                dataset = build_dataset(
+                    spec.name,
+                    resolve_root(data, spec),
+                    spec.split,
+                    on_error=data.on_error,
+                    **spec.options,
+                )
+            for inner in _wrapped(dataset):
+                inner.skip_log = self.skip_log
+            datasets.append(dataset)
         transform = build_train_transform(
             crop_size=data.crop_size, hflip=data.hflip, **data.transform
         )
@@ -161,11 +204,12 @@ class Trainer:
 
     def _build_eval_sets(self) -> dict[str, Dataset]:
         sets = {}
-        for spec in self.cfg.eval.sets:
+        for i, spec in enumerate(self.cfg.eval.sets):
             root = resolve_root(self.cfg.data, spec)
-            sets[f"{spec.name}_{spec.split}"] = build_dataset(
-                spec.name, root, spec.split, **spec.options
-            )
+            with _config_key(f"eval.sets.{i}.options ({spec.name})"):
+                sets[f"{spec.name}_{spec.split}"] = build_dataset(
+                    spec.name, root, spec.split, **spec.options
+                )
         return sets
 
     def _wrap_ddp(self) -> torch.nn.Module:
@@ -183,7 +227,14 @@ class Trainer:
     # --- the loop --------------------------------------------------------------------------
 
     def fit(self) -> dict[str, Any]:
-        """Train until ``train.max_steps`` (or a SIGTERM/SIGINT); returns a summary dict."""
+        """Train until ``train.max_steps`` (or a SIGTERM/SIGINT); returns a summary dict
+        (``signal`` set when a signal stopped it). Releases the run directory's lock."""
+        try:
+            return self._fit()
+        finally:
+            self.lock.release()
+
+    def _fit(self) -> dict[str, Any]:
         cfg = self.cfg.train
         if self.dist.is_main:
             save_config(self.cfg, self.run_dir / "config.yaml")
@@ -214,9 +265,9 @@ class Trainer:
                 self._periodic(batch, result, bar)
                 if distributed.any_true(self._stop_signal is not None, self.device):
                     return self._interrupted()
+        self.save(periodic=False)  # first: a failing validation must not lose the last steps
         if self.cfg.eval.sets and not self._should(self.cfg.eval.every):
             self.validate()  # the last step's model is always evaluated
-        self.save(periodic=False)
         return self._summary(interrupted=False)
 
     def train_step(self, batch: Batch) -> dict[str, Any] | None:
@@ -316,7 +367,8 @@ class Trainer:
                 raise TrainingError(
                     f"dataset {name!r}: {skipped} of {num_read} samples ({skipped / num_read:.1%}) "
                     f"could not be read, above data.max_skip_fraction={limit}; fix or re-download "
-                    f"the files named in the log, re-run make_manifest.py, or raise the limit"
+                    f"the files named in {self.skip_log.path}, re-run make_manifest.py, or "
+                    f"raise the limit"
                 )
 
     def _log_scalars(self, bar: tqdm) -> None:
@@ -392,7 +444,8 @@ class Trainer:
                 self.state.best_metric = score
         distributed.barrier()
         if distributed.any_true(improved, self.device):
-            self.save(periodic=False)
+            if self._saved_step != self.state.step:
+                self.save(periodic=False)
             if self.dist.is_main:
                 self.checkpoints.save_best()
         return self.last_metrics
@@ -448,17 +501,58 @@ class Trainer:
         state = self.state_dict()
         if self.dist.is_main:
             self.checkpoints.save(state, self.state.step, periodic=periodic)
+        self._saved_step = self.state.step
         return self.checkpoints.last
 
     def _resume(self) -> None:
         resume = self.cfg.train.resume
         if resume == "never":
             return
-        path = self.checkpoints.last if resume == "auto" else Path(resume)
-        if resume == "auto" and not path.exists():
-            return
         # On CPU first: RNG states must stay CPU tensors; load_state_dict moves the rest.
-        self.load_state_dict(load_checkpoint(path, map_location="cpu"), source=str(path))
+        if resume == "auto":
+            if not self.checkpoints.last.exists():
+                return
+            state, path = self.checkpoints.load_resumable(map_location="cpu")
+        else:
+            path = Path(resume)
+            if not path.is_file():
+                raise ConfigError(f"train.resume={resume}: no such checkpoint file")
+            state = load_checkpoint(path, map_location="cpu")
+        self.load_state_dict(state, source=str(path))
+        changed = _config_changes(state.get("config", {}), to_dict(self.cfg))
+        if not changed:
+            return
+        listing = "; ".join(f"{key}: {old!r} -> {new!r}" for key, (old, new) in changed.items())
+        if self.cfg.train.resume_changes != "allow":
+            raise ConfigError(
+                f"{path} was trained with another config ({listing}); resume with "
+                f"train.resume_changes=allow to apply the change, or use a new train.run_dir"
+            )
+        self._apply_optim_config()
+        if self.dist.is_main:
+            print(f"resuming {path} with changed config: {listing}")
+
+    def _apply_optim_config(self) -> None:
+        """Put this config's optimizer settings and schedule into the resumed optimizer (its
+        moments stay): a rebuilt pair gives the hyper-parameters, the step count is kept."""
+        fresh = build_optimizer(self.cfg.optim, self.model)
+        fresh_schedule = build_schedule(self.cfg.optim, fresh, self.cfg.train.max_steps)
+        self.scheduler.base_lrs = list(fresh_schedule.base_lrs)
+        self.scheduler.lr_lambdas = list(fresh_schedule.lr_lambdas)
+        step = self.scheduler.last_epoch
+        for group, new, base_lr, factor in zip(
+            self.optimizer.param_groups,
+            fresh.param_groups,
+            self.scheduler.base_lrs,
+            self.scheduler.lr_lambdas,
+            strict=True,
+        ):
+            for key in ("weight_decay", "momentum"):
+                if key in group and key in new:
+                    group[key] = new[key]
+            group["initial_lr"] = base_lr
+            group["lr"] = base_lr * factor(step)
+        self.scheduler._last_lr = [group["lr"] for group in self.optimizer.param_groups]
 
     # --- signals and summary ---------------------------------------------------------------
 
@@ -487,15 +581,26 @@ class Trainer:
             )
         return self._summary(interrupted=True)
 
+    def _report_skips(self) -> None:
+        entries = self.skip_log.entries() if self.dist.is_main else []
+        if entries:
+            files = {path for _, path, _ in entries}
+            print(
+                f"skipped {len(entries)} unreadable samples ({len(files)} files), named with "
+                f"their reasons in {self.skip_log.path}"
+            )
+
     def _summary(self, interrupted: bool) -> dict[str, Any]:
         if self.writer is not None:
             self.writer.close()
+        self._report_skips()
         timed = self.timings[1:] or self.timings  # the first step pays for warm-up
         step_s = sum(t for _, t in timed)
         return {
             "run_dir": str(self.run_dir),
             "step": self.state.step,
             "interrupted": interrupted,
+            "signal": self._stop_signal if interrupted else None,
             "num_nonfinite": self.state.num_nonfinite,
             "num_skipped": dict(self.state.num_skipped),
             "samples_per_s": self.cfg.train.batch_size * len(timed) / max(step_s, 1e-9),
@@ -509,11 +614,64 @@ class Trainer:
 
 @contextlib.contextmanager
 def _config_key(key: str):
-    """Registry misses (KeyError) become config errors naming ``key``."""
+    """Registry misses (KeyError) and unknown keyword options (TypeError) become config errors
+    naming ``key``."""
     try:
         yield
-    except KeyError as err:
+    except (KeyError, TypeError) as err:
         raise ConfigError(f"{key}: {err.args[0] if err.args else err}") from None
+
+
+def _check_eval_config(cfg: Config) -> None:
+    """Every eval set's protocol and ``eval.best_metric`` name something that exists."""
+    points = False
+    for i, spec in enumerate(cfg.eval.sets):
+        with _config_key(f"eval.sets.{i}.protocol"):
+            points |= get_protocol(spec.protocol or spec.name).points
+    metric = cfg.eval.best_metric.partition("/")[2]
+    known = DEPTH_METRICS + (POINT_METRICS if points else ())
+    if cfg.eval.sets and metric not in known:
+        close = difflib.get_close_matches(metric, known, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(
+            f"eval.best_metric {cfg.eval.best_metric!r}: no eval set reports {metric!r}.{hint} "
+            f"Known: {', '.join(known)}"
+        )
+
+
+def _wrapped(dataset: Any) -> list[Any]:
+    """``dataset`` and the datasets it wraps (``UtsRatioSplit.dataset``), outermost first."""
+    chain = [dataset]
+    while hasattr(chain[-1], "dataset"):
+        chain.append(chain[-1].dataset)
+    return chain
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, (list, tuple)) and tree and isinstance(tree[0], dict):
+        items = ((str(i), v) for i, v in enumerate(tree))
+    else:
+        return {prefix: list(tree) if isinstance(tree, tuple) else tree}
+    out: dict[str, Any] = {}
+    for key, value in items:
+        out.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+def _config_changes(recorded: dict[str, Any], current: dict[str, Any]) -> dict[str, tuple]:
+    """``{dotted key: (recorded, current)}`` of what differs, but for ``RESUMABLE_CHANGES``."""
+    with contextlib.suppress(ConfigError, TypeError):  # defaults of keys added since
+        recorded = to_dict(from_dict(recorded))
+    old, new = _flatten(recorded), _flatten(current)
+    changed = {}
+    for key in sorted(set(old) | set(new)):
+        if any(key == p or key.startswith(p + ".") for p in RESUMABLE_CHANGES):
+            continue
+        if old.get(key) != new.get(key):
+            changed[key] = (old.get(key), new.get(key))
+    return changed
 
 
 def _seed_everything(seed: int) -> None:
