@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
+import math
 import os
 import subprocess
 import types
@@ -24,8 +26,10 @@ from typing import Any, Literal, TypeVar
 
 import yaml
 
+from gp2.data import DepthDataset
 from gp2.engine.optim import OPTIMIZERS, SCHEDULES
 from gp2.fileio import write_text_atomic
+from gp2.registry import DATASETS
 from gp2.structures import Alignment
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -361,6 +365,8 @@ def _load_tree(path: Path, stack: tuple[Path, ...]) -> tuple[dict[str, Any], dic
     merged: dict[str, Any] = {}
     origins: dict[str, str] = {}
     for base in bases:
+        if not (path.parent / base).is_file():
+            raise ConfigError(f"{path}: _base_ {base!r} not found (no file {path.parent / base})")
         base_tree, base_origins = _load_tree(path.parent / base, stack + (path,))
         merged = _merge(merged, base_tree)
         origins.update(base_origins)
@@ -526,12 +532,23 @@ def _check_consistency(cfg: Config) -> None:
     for i, spec in enumerate(cfg.data.train):
         if not (spec.weight > 0 and spec.weight < float("inf")):
             raise ConfigError(f"data.train.{i}.weight ({spec.name}) must be finite and > 0")
+    for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets)):
+        for i, spec in enumerate(specs):
+            _check_dataset_spec(f"{key}.{i}", spec)
     for name, value in (
         ("train.max_steps", cfg.train.max_steps),
         ("train.batch_size", cfg.train.batch_size),
     ):
         if value <= 0:
             raise ConfigError(f"{name} must be > 0, got {value}")
+    for name, value in (
+        ("data.num_workers", cfg.data.num_workers),
+        ("train.num_threads", cfg.train.num_threads),
+    ):
+        if value < 0:
+            raise ConfigError(f"{name} must be >= 0, got {value}")
+    if not (math.isfinite(cfg.optim.lr) and cfg.optim.lr > 0):
+        raise ConfigError(f"optim.lr must be finite and > 0, got {cfg.optim.lr}")
     if any(size % 32 for size in cfg.data.crop_size):
         raise ConfigError(f"data.crop_size {cfg.data.crop_size} must be multiples of 32")
     if not 0.0 <= cfg.data.max_skip_fraction <= 1.0:
@@ -552,3 +569,43 @@ def _check_consistency(cfg: Config) -> None:
             f"eval.best_metric {cfg.eval.best_metric!r} must be scale/<metric> or "
             f"scale_shift/<metric> (the alignments formerly called uts and utss)"
         )
+
+
+# Options ``build_dataset`` takes itself (the subset wrapper), besides the adapter's.
+SUBSET_OPTIONS = ("uts_ratio", "part")
+
+
+def _check_dataset_spec(key: str, spec: DatasetSpec) -> None:
+    """The dataset is registered and takes every option given."""
+    try:
+        adapter = DATASETS.get(spec.name)
+    except KeyError as err:
+        raise ConfigError(f"{key}.name: {err.args[0]}") from None
+    accepted = _keyword_options(adapter)
+    if accepted is None:
+        return
+    for option in spec.options:
+        if option not in accepted and option not in SUBSET_OPTIONS:
+            known = sorted(accepted - {"root", "split"}) + list(SUBSET_OPTIONS)
+            close = difflib.get_close_matches(option, known, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"{key}.options.{option}: {spec.name} takes no option {option!r}.{hint} "
+                f"Options: {', '.join(known)}"
+            )
+
+
+def _keyword_options(adapter: type) -> set[str] | None:
+    """Keyword names ``adapter(...)`` accepts, following ``**kwargs`` up to the dataset base;
+    None when they cannot be told (a ``**kwargs`` that goes elsewhere)."""
+    names: set[str] = set()
+    for cls in adapter.__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        parameters = inspect.signature(cls.__init__).parameters.values()
+        names |= {p.name for p in parameters if p.kind is not p.VAR_KEYWORD} - {"self"}
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
+            return names
+        if cls is DepthDataset:
+            return None
+    return None

@@ -2,13 +2,15 @@
 
     python scripts/eval.py --datasets tum nyu sintel eth3d ibims1 --root nyu=DIR --root tum=DIR ...
         (--checkpoint CKPT | --model NAME --weights W | --predictions DIR --space SPACE)
-        --out OUT [--split test] [--max-samples N] [--allow-partial]
+        --out OUT [--split test] [--max-samples N] [--allow-partial] [--skip-bad] [--debug]
 
 Writes ``OUT/summary.json`` (``{dataset: {"scale": {...}, "scale_shift": {...}, "extra": {...},
 "num_samples": n}}``),
 ``OUT/<dataset>.csv`` (one row per sample) and ``OUT/table.md`` (the paper's Table 1 layout).
 Predictions are read from ``DIR/<dataset>/<id>.{npy,pfm,png}`` at any resolution; ``<id>`` is
 the sample's ``id``. ``synthetic`` needs no root: it renders its procedural test split.
+The whole split is read before an unreadable sample stops the run, so one error names every bad
+file; ``--skip-bad`` scores the rest and lists them in ``summary.json`` (``bad_samples``).
 """
 
 from __future__ import annotations
@@ -21,11 +23,13 @@ from typing import Any
 
 import torch
 
+from gp2.cli import run
 from gp2.data.evalsets import open_eval_dataset
 from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, PROTOCOLS, get_protocol
 from gp2.evaluation.evaluator import evaluate_predictions
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
 from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
+from gp2.models.inference import DEFAULT_MAX_PIXELS
 from gp2.models.io import load_eval_model
 
 ALIGNMENT_CHOICES = ("default", *(a.value for a in ALIGNMENTS))
@@ -46,6 +50,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--split", default=None, help="default: each protocol's split (test)")
     parser.add_argument("--max-samples", type=int, default=None, help="score the first N only")
     parser.add_argument("--allow-partial", action="store_true", help="score an incomplete split")
+    parser.add_argument(
+        "--skip-bad", action="store_true",
+        help="score the readable samples, list the others in summary.json (default: refuse)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS,
+        help="refuse a sample whose network input has more pixels",
+    )  # fmt: skip
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--batch-size", type=int, default=1)
     parser.add_argument("--short-side", type=int, default=384, help="network input shorter side")
@@ -108,7 +120,7 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
     if args.predictions is not None:
         predictor, space = file_predictor(args.predictions, name), args.space
     else:
-        predictor = model_predictor(model, args.device, args.short_side)
+        predictor = model_predictor(model, args.device, args.short_side, args.max_pixels)
         space = getattr(model, "output_space", "log_depth")
     writers = []
     if args.save_predictions is not None:
@@ -116,8 +128,10 @@ def evaluate_dataset(name: str, root: str | None, model, args) -> tuple[dict, li
     summary = evaluate_predictions(
         dataset, predictor, space, protocol, device=args.device, batch_size=args.batch_size,
         progress=not args.no_progress, max_samples=args.max_samples, return_rows=True,
-        consumers=writers,
+        consumers=writers, on_bad="skip" if args.skip_bad else "raise",
     )  # fmt: skip
+    for line in summary.get("bad_samples", []):
+        print(f"warning: skipped {name} {line}", file=sys.stderr)
     rows = summary.pop("rows")
     if args.max_samples is not None and args.max_samples < len(dataset):
         note = (note + "; " if note else "") + f"first {args.max_samples} of {len(dataset)} samples"
@@ -154,8 +168,14 @@ def _headline_line(summary: dict[str, Any]) -> str:
     headline = summary["headline"]
     values = {a.value: summary[a.value].get(headline) for a in ALIGNMENTS}
     shown = ", ".join(f"{a} {headline} {v:.4f}" for a, v in values.items() if v is not None)
-    return f"{shown} over {summary['num_samples']} samples"
+    line = f"{shown} over {summary['num_scored']} of {summary['num_samples']} samples"
+    too_few = summary["num_samples"] - summary["num_scored"]
+    if too_few:
+        line += f" ({too_few} with too few valid pixels)"
+    if summary.get("bad_samples"):
+        line += f"; {len(summary['bad_samples'])} unreadable samples skipped"
+    return line
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from gp2.cli import run
 from gp2.data import DepthDataset, dataset_names
 from gp2.data.manifest import manifest_write_path, write_manifest
 from gp2.registry import DATASETS
@@ -54,4 +55,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))

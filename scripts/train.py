@@ -1,9 +1,11 @@
 """Train a gp2 model: ``python scripts/train.py --config NAME [key=value ...]``.
 
 NAME is ``configs/NAME(.yaml)`` or a path; overrides are dotted keys typed by the schema
-(``train.max_steps=200 train.run_dir=runs/x``). Under ``torchrun`` each process is one rank.
+(``train.max_steps=200 train.run_dir=runs/x``); ``--debug`` shows the traceback of an error.
+Under ``torchrun`` each process is one rank.
 Runs listed in ``demo.compare`` are trained afterwards with only the loss changed, and a table
-of scale-only metrics on the eval sets compares them.
+of scale-only metrics on the eval sets compares them. A run stopped by SIGTERM / SIGINT saves
+``last.pt`` and exits 143 / 130 (128 + the signal), so ``train && eval`` does not go on.
 """
 
 from __future__ import annotations
@@ -11,9 +13,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gp2.config import ConfigError, load_config
+from gp2.cli import run
+from gp2.config import load_config
 from gp2.engine import distributed
-from gp2.engine.trainer import TrainingError
 from gp2.experiments.demo import format_results, run_experiment
 
 
@@ -24,15 +26,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         results = run_experiment(load_config(args.config, args.overrides))
-    except (ConfigError, TrainingError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     finally:
         distributed.cleanup()
+    signals = [r["signal"] for r in results.values() if r.get("signal")]
+    if signals:
+        return 128 + signals[0]
     if distributed.is_main_process() and any(r["metrics"] for r in results.values()):
         print(format_results(results))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

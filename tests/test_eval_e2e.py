@@ -13,6 +13,7 @@ from fixtures.eval_datasets import WRITERS, write_fixture
 
 from gp2.data import build_dataset
 from gp2.evaluation import DEPTH_METRICS, evaluate_model
+from gp2.evaluation.evaluator import BadSamplesError
 from gp2.evaluation.pointcloud import read_ply
 from gp2.models import build_model, load_model, save_model
 
@@ -124,7 +125,8 @@ def test_missing_prediction_file_names_the_sample(world, tmp_path):
     np.save(pred / f"{first}.npy", np.zeros((48, 64), np.float32))
     argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
     argv += ["--allow-partial", "--predictions", str(tmp_path / "pred"), "--space", "log_depth"]
-    with pytest.raises(FileNotFoundError, match=f"sample {name}/{second}"):
+    # the whole split is scanned first, then every sample without a prediction is named
+    with pytest.raises(BadSamplesError, match=f"1 of 2 samples .*sample {name}/{second}"):
         eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"])
 
 

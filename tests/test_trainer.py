@@ -198,7 +198,7 @@ def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
     time.sleep(1.0)
     process.send_signal(signal.SIGTERM)
     stdout, _ = process.communicate(timeout=60)
-    assert process.returncode == 0 and "SIGTERM" in stdout
+    assert process.returncode == 128 + signal.SIGTERM and "SIGTERM" in stdout  # 143
     state = torch.load(run_dir / "last.pt", weights_only=True)
     step = state["trainer"]["step"]
     assert 1 <= step < 100_000

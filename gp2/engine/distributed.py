@@ -38,7 +38,7 @@ def setup(device: str = "auto") -> DistInfo:
     """Join the process group described by the torchrun environment (gloo on CPU, nccl on GPU)."""
     use_cuda = torch.cuda.is_available() if device == "auto" else device == "cuda"
     if device == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("train.device=cuda but no CUDA device is visible; use train.device=cpu")
+        raise ConfigError("train.device=cuda but no CUDA device is visible; use train.device=cpu")
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))

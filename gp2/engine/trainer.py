@@ -42,6 +42,7 @@ from gp2.engine.checkpoint import (
     load_checkpoint,
     restore_rng_state,
 )
+from gp2.engine.errors import TrainingError
 from gp2.engine.optim import build_optimizer, build_schedule
 from gp2.engine.precision import Precision
 from gp2.engine.runlock import RunLock
@@ -53,11 +54,6 @@ from gp2.geometry import disparity_to_depth, log_depth_to_depth
 from gp2.losses import build_loss
 from gp2.models import build_model
 from gp2.structures import Alignment, Batch, TargetKind
-
-
-class TrainingError(RuntimeError):
-    """Training had to stop (non-finite losses, unreadable data); the message says why."""
-
 
 # A dataset's skipped share is only judged once this many reads were attempted from it.
 MIN_READS_FOR_SKIP_CHECK = 50

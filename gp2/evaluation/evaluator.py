@@ -12,7 +12,7 @@ Where predictions come from is ``gp2.evaluation.predictions``; opening datasets 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 from typing import Protocol as TypingProtocol
 
 import torch
@@ -20,6 +20,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from gp2.data.evalsets import open_eval_dataset
+from gp2.data.io import SampleReadError
 from gp2.evaluation.metrics import DEPTH_METRICS, MIN_VALID_PIXELS, POINT_METRICS, mean_over_images
 from gp2.evaluation.predictions import (
     PredictFn,
@@ -48,10 +49,12 @@ from gp2.evaluation.scoring import (
 )
 from gp2.models.inference import network_input_size
 from gp2.models.io import load_eval_model
+from gp2.paths import PathEscapeError
 from gp2.structures import PredictionSpace, Sample
 
 # Names that lived here before the evaluation was split into its roles; kept for callers.
 __all__ = [
+    "BadSamplesError",
     "DatasetEvaluator",
     "PREDICTION_SPACES",
     "PredictionWriter",
@@ -76,6 +79,20 @@ __all__ = [
 ]
 
 ROW_KEYS = ("id", "num_valid")
+# What an unreadable sample or prediction file raises (a path escape is never just bad data).
+BAD_SAMPLE_ERRORS = (SampleReadError, OSError, ValueError)
+OnBad = Literal["raise", "skip"]
+
+
+class BadSamplesError(ValueError):
+    """Samples (or their prediction files) could not be read; names every one of them."""
+
+    def __init__(self, dataset: str, bad: list[str], total: int) -> None:
+        super().__init__(
+            f"{dataset}: {len(bad)} of {total} samples could not be read: {'; '.join(bad)}. "
+            f"Fix or re-download them, or skip them (--skip-bad / on_bad='skip')"
+        )
+        self.bad = list(bad)
 
 
 class SampleConsumer(TypingProtocol):
@@ -152,25 +169,59 @@ def run_on_dataset(
     batch_size: int = 1,
     progress: bool = True,
     max_samples: int | None = None,
-) -> None:
+    on_bad: OnBad = "raise",
+) -> list[str]:
     """Feed the first ``max_samples`` (default all) samples of ``dataset``, prepared under
-    ``protocol``, with their predictions on ``device``, to every consumer (after ``reset``)."""
+    ``protocol``, with their predictions on ``device``, to every consumer (after ``reset``).
+
+    A sample that cannot be read (its files or its prediction file) is left out and named;
+    after the whole split, ``on_bad="raise"`` raises :class:`BadSamplesError` naming them all,
+    ``"skip"`` returns the list (``"<what>: <reason>"`` per sample).
+    """
     predictor = as_predictor(predictor)
     total = len(dataset) if max_samples is None else min(max_samples, len(dataset))
     for consumer in consumers:
         consumer.reset()
     name = getattr(dataset, "name", protocol.name)  # only a label for the progress bar
+    bad: list[str] = []
     with tqdm(total=total, desc=f"eval {name}", unit="img", disable=not progress) as bar:
         for start in range(0, total, batch_size):
-            samples = [
-                prepare_sample(dataset[i], protocol)
-                for i in range(start, min(start + batch_size, total))
-            ]
-            for sample, raw in zip(samples, predictor(samples), strict=True):
+            indices = range(start, min(start + batch_size, total))
+            samples = [s for s in (_read(dataset, i, protocol, bad) for i in indices) if s]
+            for sample, raw in _predict_each(predictor, samples, bad):
                 prediction = frame_prediction(raw, space, sample, predictor.frame, device)
                 for consumer in consumers:
                     consumer.process(sample, prediction)
-            bar.update(len(samples))
+            bar.update(len(indices))
+    if bad and on_bad == "raise":
+        raise BadSamplesError(name, bad, total)
+    return bad
+
+
+def _read(dataset: Sequence[Sample], index: int, protocol: Protocol, bad: list[str]):
+    try:
+        return prepare_sample(dataset[index], protocol)
+    except PathEscapeError:
+        raise
+    except BAD_SAMPLE_ERRORS as err:
+        bad.append(f"sample {index}: {err}")
+        return None
+
+
+def _predict_each(predictor: Predictor, samples: list[Sample], bad: list[str]):
+    """``(sample, prediction)`` pairs; a failing batch is retried one sample at a time so that
+    each bad one is named."""
+    if not samples:
+        return []
+    try:
+        return list(zip(samples, predictor(samples), strict=True))
+    except PathEscapeError:
+        raise
+    except BAD_SAMPLE_ERRORS as err:
+        if len(samples) > 1:
+            return [pair for s in samples for pair in _predict_each(predictor, [s], bad)]
+        bad.append(f"{samples[0]['id']}: {err}")
+        return []
 
 
 def evaluate_predictions(
@@ -186,17 +237,19 @@ def evaluate_predictions(
     return_rows: bool = False,
     row_hooks: Sequence[RowHook] = (),
     consumers: Sequence[SampleConsumer] = (),
+    on_bad: OnBad = "raise",
 ) -> dict[str, Any]:
     """Score what ``predictor(samples) -> [prediction in space]`` returns for each
     (border-cropped) sample under ``protocol`` (default: the dataset's).
 
     ``row_hooks`` add columns to each row (see ``gp2.evaluation.scoring.RowHook``);
     ``consumers`` (e.g. a :class:`PredictionWriter`) also get every scored prediction. The
-    summary gets ``"rows"`` too when ``return_rows``.
+    summary gets ``"rows"`` too when ``return_rows``. Unreadable samples: see
+    :func:`run_on_dataset`; with ``on_bad="skip"`` the summary lists them in ``"bad_samples"``.
     """
     protocol = protocol_for(dataset, protocol)
     evaluator = DatasetEvaluator(protocol, space, row_hooks)
-    run_on_dataset(
+    bad = run_on_dataset(
         dataset,
         predictor,
         space,
@@ -206,8 +259,11 @@ def evaluate_predictions(
         batch_size=batch_size,
         progress=progress,
         max_samples=max_samples,
+        on_bad=on_bad,
     )
     summary = evaluator.evaluate()
+    if bad:
+        summary["bad_samples"] = bad
     if return_rows:
         summary["rows"] = evaluator.rows
     return summary

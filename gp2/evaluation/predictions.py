@@ -22,7 +22,8 @@ from torch import Tensor
 from gp2.data.io import SampleReadError, read_pfm, read_png_uint16
 from gp2.evaluation.scoring import Frame
 from gp2.fileio import atomic_path
-from gp2.models.inference import network_input_size
+from gp2.models.inference import DEFAULT_MAX_PIXELS, check_network_size, network_input_size
+from gp2.paths import check_relative_name, contained
 from gp2.structures import Sample
 
 PREDICTION_SUFFIXES = (".npy", ".pfm", ".png")
@@ -58,15 +59,21 @@ def resize_image(image: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 def model_predictor(
-    model: torch.nn.Module, device: str = "cpu", short_side: int = 384
+    model: torch.nn.Module,
+    device: str = "cpu",
+    short_side: int = 384,
+    max_pixels: int | None = DEFAULT_MAX_PIXELS,
 ) -> Predictor:
     """Run ``model`` (``forward(image [B,3,h,w]) -> [B,1,h,w]`` in its ``output_space``) on each
     sample's image resized to :func:`~gp2.models.inference.network_input_size` (cv2 bilinear);
     the outputs stay at network resolution (the scoring upsamples them). Samples of one size
-    share a forward."""
+    share a forward. A network input above ``max_pixels`` is refused before any resizing
+    (``None``: no cap)."""
 
     def predict(samples: list[Sample]) -> list[Tensor]:
         sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
+        for sample, size in zip(samples, sizes):
+            check_network_size(tuple(sample["image"].shape[-2:]), size, max_pixels)
         images = [resize_image(s["image"], size) for s, size in zip(samples, sizes)]
         groups = [images] if len(set(sizes)) == 1 else [[image] for image in images]
         outputs: list[Tensor] = []
@@ -95,12 +102,20 @@ def read_prediction_file(path: Path) -> Tensor:
     return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
 
 
+def prediction_path(directory: str | Path, dataset: str, sample_id: str, suffix: str) -> Path:
+    """``directory/<dataset>/<id><suffix>``, contained in ``directory`` (``gp2.paths``): an id
+    such as ``../x`` or a symlink out of the folder is a ``PathEscapeError``."""
+    check_relative_name(sample_id, f"sample id of {dataset}")
+    return contained(directory, f"{dataset}/{sample_id}{suffix}", f"prediction of {dataset}")
+
+
 def find_prediction_file(directory: Path, dataset: str, sample_id: str) -> Path:
     """``directory/<dataset>/<id>`` with the first suffix found; an error naming the sample."""
+    check_relative_name(sample_id, f"sample id of {dataset}")
     base = Path(directory) / dataset / sample_id
     for suffix in PREDICTION_SUFFIXES:
         if base.with_name(base.name + suffix).is_file():
-            return base.with_name(base.name + suffix)
+            return prediction_path(directory, dataset, sample_id, suffix)
     raise FileNotFoundError(
         f"sample {dataset}/{sample_id}: no prediction file {base}"
         f"{{{','.join(PREDICTION_SUFFIXES)}}}; every sample of the split needs one"
@@ -141,14 +156,16 @@ class PredictionWriter:
     scored it) to ``directory/<dataset>/<id>.npy``; a consumer of the evaluation loop."""
 
     def __init__(self, directory: str | Path, dataset: str) -> None:
-        self.folder = Path(directory) / dataset
+        self.directory, self.dataset = Path(directory), dataset
+        self.folder = self.directory / dataset
         self.num_written = 0
 
     def reset(self) -> None:
         self.num_written = 0
 
     def process(self, sample: Sample, prediction: Tensor) -> None:
-        write_prediction_file(self.folder / f"{sample['id']}.npy", prediction[0, 0])
+        path = prediction_path(self.directory, self.dataset, sample["id"], ".npy")
+        write_prediction_file(path, prediction[0, 0])
         self.num_written += 1
 
     def evaluate(self) -> dict[str, int]:

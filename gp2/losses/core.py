@@ -36,6 +36,12 @@ from gp2.geometry import (
 
 F = TypeVar("F", bound=Callable[..., Tensor])
 
+# exp(-log_depth) overflows float32 past |log_depth| ~ 88, and the normalisations then square
+# and sum disparities over up to millions of pixels. Clamping the exponent at +-30 keeps every
+# term finite ((e^30)^2 x 1e12 px < float32 max) and changes nothing inside: a depth ratio of
+# e^30 ~ 1e13 between two pixels is beyond any scene.
+DISPARITY_LOG_LIMIT = 30.0
+
 
 class Prepared(NamedTuple):
     """Sanitised float32 inputs: invalid pixels hold neutral values, never NaN/inf."""
@@ -120,6 +126,12 @@ def prepare(
     return Prepared(log_depth, target, valid, enough, count, valid.float())
 
 
+def safe_disparity(log_depth: Tensor) -> Tensor:
+    """``exp(-log_depth)`` with the exponent clamped to ``+-DISPARITY_LOG_LIMIT``: bit-identical
+    (values and gradients) inside, finite and gradient-free outside."""
+    return log_depth_to_disparity(log_depth.clamp(-DISPARITY_LOG_LIMIT, DISPARITY_LOG_LIMIT))
+
+
 def mean_valid(x: Tensor, p: Prepared) -> Tensor:
     """Mean over the valid pixels of ``p`` per image, ``[B]``; ``x`` finite everywhere.
 
@@ -153,7 +165,7 @@ def uts_term(p: Prepared) -> Tensor:
 
 def utss_term(p: Prepared, disparity: Tensor, eps: float) -> Tensor:
     """L_UTSS on prepared inputs, ``disparity`` the sanitised target in disparity space, ``[B]``."""
-    pred_hat = normalise_mean_std(log_depth_to_disparity(p.log_depth), p, eps)
+    pred_hat = normalise_mean_std(safe_disparity(p.log_depth), p, eps)
     target_hat = normalise_mean_std(disparity, p, eps)
     return zero_unless(p.enough, mean_valid((pred_hat - target_hat).abs(), p))
 

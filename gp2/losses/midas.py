@@ -10,8 +10,15 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from gp2.geometry import log_depth_to_disparity, masked_median
-from gp2.losses.core import Prepared, float32_no_autocast, mean_valid, prepare, zero_unless
+from gp2.geometry import masked_median
+from gp2.losses.core import (
+    Prepared,
+    float32_no_autocast,
+    mean_valid,
+    prepare,
+    safe_disparity,
+    zero_unless,
+)
 from gp2.losses.gradient import multiscale_gradient
 
 
@@ -45,7 +52,7 @@ def midas_terms(
 
     ``disparity`` is the sanitised target in disparity space; ``num_scales=0`` skips ``grad``.
     """
-    pred_hat = normalise_median_mad(log_depth_to_disparity(p.log_depth), p)
+    pred_hat = normalise_median_mad(safe_disparity(p.log_depth), p)
     target_hat = normalise_median_mad(disparity, p)
     residual = (pred_hat - target_hat) * p.weight  # 0 at invalid pixels for the gradients
     ssi = trimmed_abs_sum(residual, p.valid, trim) / (2.0 * p.count)

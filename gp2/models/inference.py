@@ -8,6 +8,9 @@ is upsampled bilinearly back to the input size in log space, as the official eva
 from __future__ import annotations
 
 import copy
+import math
+import warnings
+from typing import Literal
 
 import numpy as np
 import torch
@@ -15,6 +18,26 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gp2.geometry import log_depth_to_depth, unproject
+
+# The largest network input (h * w) run without being asked: 4 Mpx (2048 x 2048, or 384 x 10922).
+# Inference memory grows linearly with it; B5-LRN stays within a few GB there, while an extreme
+# aspect ratio (2 x 3000 -> 384 x 576000) would need tens of GB and minutes.
+DEFAULT_MAX_PIXELS = 2**22
+# Float images are taken as [0, 1]; this much over 1 is rounding, more is a 0..255 image.
+FLOAT_RANGE_SLACK = 1e-3
+
+
+def check_network_size(
+    image_size: tuple[int, int], size: tuple[int, int], max_pixels: int | None
+) -> None:
+    """``ValueError`` when the network input ``size`` of an ``image_size`` image exceeds
+    ``max_pixels`` (``None``: no cap)."""
+    if max_pixels is not None and size[0] * size[1] > max_pixels:
+        raise ValueError(
+            f"a {image_size[0]}x{image_size[1]} image needs a {size[0]}x{size[1]} network input "
+            f"({size[0] * size[1]} px), above max_pixels={max_pixels}; crop or resize it, use a "
+            f"smaller short_side, or raise max_pixels"
+        )
 
 
 def network_input_size(
@@ -27,6 +50,10 @@ def network_input_size(
     official code: 112x154 -> 384x512) and at least one ``multiple``. Squares become
     ``short_side`` x ``short_side`` (for a ``short_side`` that is a multiple of ``multiple``).
     """
+    if min(height, width) <= 0:
+        raise ValueError(f"image is empty ({height}x{width}); both sides must be > 0")
+    if short_side <= 0 or multiple <= 0:
+        raise ValueError(f"short_side ({short_side}) and multiple ({multiple}) must be > 0")
     scale = short_side / min(height, width)
     h, w = (max(multiple, round(s * scale / multiple) * multiple) for s in (height, width))
     return h, w
@@ -43,6 +70,8 @@ def predict(
     *,
     short_side: int = 384,
     multiple: int = 32,
+    max_pixels: int | None = DEFAULT_MAX_PIXELS,
+    too_large: Literal["refuse", "downscale"] = "refuse",
 ) -> dict[str, Tensor]:
     """Predict depth for one image ``[H,W,3]``/``[3,H,W]`` or a batch ``[B,3,H,W]``, any H, W.
 
@@ -52,6 +81,9 @@ def predict(
             ``[3,H,W]`` / ``[B,3,H,W]``.
         intrinsics: ``[3,3]`` (or ``[B,3,3]``) in pixels of *this* image; adds ``points``.
         short_side, multiple: the network resolution (see :func:`network_input_size`).
+        max_pixels: cap on the network input's pixels (``None``: none); above it the image is
+            refused (``too_large="refuse"``, a ``ValueError``) or ``"downscale"``: run at the
+            largest ``short_side`` that fits, with a warning.
 
     Returns:
         ``log_depth`` and ``depth`` (up to one unknown scale per image), float32 on CPU, ``[H,W]``
@@ -64,11 +96,22 @@ def predict(
     device = next(model.parameters()).device
     height, width = image.shape[-2:]
     size = network_input_size(height, width, short_side, multiple)
+    if too_large == "downscale" and max_pixels is not None and size[0] * size[1] > max_pixels:
+        fitting = math.sqrt(max_pixels / (size[0] * size[1])) * short_side
+        short_side = max(multiple, int(fitting) // multiple * multiple)
+        size = network_input_size(height, width, short_side, multiple)
+        warnings.warn(
+            f"a {height}x{width} image is run at short_side={short_side} ({size[0]}x{size[1]}) "
+            f"to stay within max_pixels={max_pixels}",
+            stacklevel=2,
+        )
+    check_network_size((height, width), size, max_pixels)
     was_training = model.training
     model.eval()
     try:
         with torch.inference_mode():
             x = F.interpolate(image.to(device), size=size, mode="bilinear", align_corners=False)
+            # Bilinear resizing overshoots [0, 1] a little at edges; the range was checked.
             log_depth = model(x.clamp(0.0, 1.0)).float()
             log_depth = F.interpolate(
                 log_depth, size=(height, width), mode="bilinear", align_corners=False
@@ -100,11 +143,22 @@ def _as_batch(image_rgb: np.ndarray | Tensor) -> tuple[Tensor, bool]:
         image = image[None]
     if image.ndim != 4 or image.shape[1] != 3:
         raise ValueError(f"image must be [3,H,W] or [B,3,H,W] RGB, got {tuple(image_rgb.shape)}")
+    if image.shape[0] == 0 or min(image.shape[-2:]) == 0:
+        raise ValueError(f"image is empty: shape {tuple(image_rgb.shape)}")
     if image.dtype == torch.uint8:
         return image.float() / 255.0, batched
     if not image.is_floating_point():
         raise TypeError(f"image dtype must be uint8 or float, got {image.dtype}")
-    return image.float(), batched
+    image = image.float()
+    low, high = float(image.min()), float(image.max())
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise ValueError("image holds NaN or inf values")
+    if low < -FLOAT_RANGE_SLACK or high > 1.0 + FLOAT_RANGE_SLACK:
+        raise ValueError(
+            f"a float image must be RGB in [0, 1], this one spans [{low:g}, {high:g}]; pass "
+            f"uint8 for 0..255 values (or divide by 255)"
+        )
+    return image, batched
 
 
 def optimize_for_inference(model: nn.Module, channels_last: bool = True) -> nn.Module:
