@@ -19,10 +19,11 @@ from torch import Tensor, nn
 
 from gp2.geometry import log_depth_to_depth, unproject
 
-# The largest network input (h * w) run without being asked: 4 Mpx (2048 x 2048, or 384 x 10922).
-# Inference memory grows linearly with it; B5-LRN stays within a few GB there, while an extreme
-# aspect ratio (2 x 3000 -> 384 x 576000) would need tens of GB and minutes.
-DEFAULT_MAX_PIXELS = 2**22
+# The largest network input (h * w) run without being asked: 2 Mpx (1024 x 2048, 384 x 5461).
+# B5-LRN in inference needs ~1 kB per input pixel on top of its 0.8 GB of weights (peak RSS on
+# CPU, measured at 0.26 and 0.59 Mpx), so about 3 GB here; an extreme aspect ratio (2 x 3000 ->
+# 384 x 576000) would need over 200 GB.
+DEFAULT_MAX_PIXELS = 2**21
 # Float images are taken as [0, 1]; this much over 1 is rounding, more is a 0..255 image.
 FLOAT_RANGE_SLACK = 1e-3
 
