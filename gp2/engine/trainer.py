@@ -515,7 +515,8 @@ class Trainer:
                 raise ConfigError(f"train.resume={resume}: no such checkpoint file")
             state = load_checkpoint(path, map_location="cpu")
         self.load_state_dict(state, source=str(path))
-        changed = _config_changes(state.get("config", {}), to_dict(self.cfg))
+        # A checkpoint without a recorded config (written by other tools) has nothing to compare.
+        changed = _config_changes(state["config"], to_dict(self.cfg)) if "config" in state else {}
         if not changed:
             return
         listing = "; ".join(f"{key}: {old!r} -> {new!r}" for key, (old, new) in changed.items())
