@@ -25,11 +25,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gp2.cli import run
 from gp2.data.adapters.taskonomy import intrinsics_from_fov
 from gp2.data.io import read_image_rgb, write_png_uint16
 from gp2.evaluation.pointcloud import depth_to_points, write_ply
 from gp2.evaluation.report import colorize_depth, write_json
 from gp2.models import predict
+from gp2.models.inference import DEFAULT_MAX_PIXELS
 from gp2.models.io import load_eval_model
 from gp2.structures import PredictionSpace
 
@@ -53,6 +55,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--short-side", type=int, default=384, help="network input shorter side")
+    parser.add_argument(
+        "--max-pixels",
+        type=int,
+        default=DEFAULT_MAX_PIXELS,
+        help="largest network input (pixels); larger images are refused",
+    )
+    parser.add_argument(
+        "--downscale",
+        action="store_true",
+        help="run images above --max-pixels at a smaller size instead",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if args.model is not None and args.weights is None:
@@ -141,7 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     with tqdm(total=len(images), unit="img", disable=args.no_progress) as bar:
         for group in batches(images, args.batch_size):
             stacked = torch.from_numpy(np.stack([image for _, image in group])).permute(0, 3, 1, 2)
-            log_depth = predict(model, stacked, short_side=args.short_side)["log_depth"]
+            log_depth = predict(
+                model,
+                stacked,
+                short_side=args.short_side,
+                max_pixels=args.max_pixels,
+                too_large="downscale" if args.downscale else "refuse",
+            )["log_depth"]
             for (path, image), prediction in zip(group, log_depth[:, 0].numpy()):
                 relative = path.relative_to(base).with_suffix("")
                 value_range = write_outputs(args.out / relative, image, prediction, args)
@@ -153,4 +172,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))
