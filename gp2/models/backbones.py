@@ -103,7 +103,21 @@ class ResidualBlock(nn.Module):
         return self.act(x + self.bn2(self.conv2(self.conv1(x))))
 
 
-class ConvEncoder(nn.Module):
+class LevelEncoder(nn.Module):
+    """An encoder made of ``self.levels`` run in turn; ``forward`` returns every level's
+    output, finest first (what the decoders take)."""
+
+    levels: nn.ModuleList
+
+    def forward(self, image: Tensor) -> list[Tensor]:
+        features, x = [], image
+        for level in self.levels:
+            x = level(x)
+            features.append(x)
+        return features
+
+
+class ConvEncoder(LevelEncoder):
     """Five stride-2 levels: ``ConvBNAct(stride 2)`` then ``depths[i]`` residual blocks each.
 
     Built for speed on CPU at ~128x128 (the demo and the UTS-ratio ablation), with enough
@@ -123,13 +137,6 @@ class ConvEncoder(nn.Module):
             in_channels = width
         self.channels = list(widths)
         self.reductions = [2, 4, 8, 16, 32]
-
-    def forward(self, image: Tensor) -> list[Tensor]:
-        features, x = [], image
-        for level in self.levels:
-            x = level(x)
-            features.append(x)
-        return features
 
 
 @torch.no_grad()

@@ -14,8 +14,8 @@ Why this shape and not the LRN decoder of the GP² models:
 - plain conv-BN-ReLU with narrow widths: on one CPU core a 3x3 conv at 16-64 channels is the
   cheapest op per useful FLOP; no attention, pooling pyramids or depthwise convs (slow on CPU).
 - skips are concatenated, not added: the decoder chooses how much fine detail to keep;
-- NHWC activations (``DepthModel``'s ``channels_last``, on by default): 10 % faster per training
-  step on one CPU core at 32-64 px (measured, issue #12).
+- NHWC activations (``model.channels_last``, which the training config turns on): 10 % faster
+  per training step on one CPU core at 32-64 px (measured, issue #12).
 Measured on one core (issue #12): at equal CPU time, 32x32 inputs learn room geometry better
 than 64x64 (more steps beat more pixels), and so the coarsest level is 1x1 there.
 """
@@ -28,12 +28,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gp2.models.backbones import ConvBNAct
+from gp2.models.backbones import ConvBNAct, LevelEncoder
 
 
-class UNetEncoder(nn.Module):
+class UNetEncoder(LevelEncoder):
     """Level 0: ``ConvBNAct`` at full resolution; level i > 0: a stride-2 ``ConvBNAct`` then
-    ``depth - 1`` stride-1 ones. ``forward`` returns every level's map, finest first."""
+    ``depth - 1`` stride-1 ones; ``forward`` (``LevelEncoder``'s) returns every level's map."""
 
     def __init__(self, widths: Sequence[int], depth: int = 2):
         super().__init__()
@@ -48,13 +48,6 @@ class UNetEncoder(nn.Module):
             in_channels = width
         self.channels = list(widths)
         self.reductions = [2**i for i in range(len(widths))]
-
-    def forward(self, image: Tensor) -> list[Tensor]:
-        features, x = [], image
-        for level in self.levels:
-            x = level(x)
-            features.append(x)
-        return features
 
 
 class UNetDecoder(nn.Module):
