@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from fixtures.eval_datasets import WRITERS, write_fixture
+from fixtures.eval_datasets import WRITERS, without_disparity_fits, write_fixture
 
 from gp2.data import build_dataset
 from gp2.evaluation import DEPTH_METRICS, evaluate_model
@@ -94,23 +94,12 @@ def test_predictions_mode_reproduces_checkpoint_mode(world):
     # scale-and-shift ones and the disparity-shift error were fitted to the network's disparity
     # resized in disparity (the official pred.exp() path), which a GT-size file cannot replay.
     for name in DATASETS:
-        assert _scale_columns(_csv(out / f"{name}.csv")) == _scale_columns(
+        assert without_disparity_fits(_csv(out / f"{name}.csv")) == without_disparity_fits(
             _csv(world["out"] / f"{name}.csv")
         ), name
     a = json.loads((out / "summary.json").read_text())
     b = json.loads((world["out"] / "summary.json").read_text())
     assert {k: v["scale"] for k, v in a.items()} == {k: v["scale"] for k, v in b.items()}
-
-
-def _scale_columns(rows):
-    return [
-        {
-            k: v
-            for k, v in r.items()
-            if not k.startswith("scale_shift_") and k != "disparity_shift_err"
-        }
-        for r in rows
-    ]
 
 
 def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):

@@ -4,6 +4,7 @@ reset/process/evaluate evaluator, prediction files, and where datasets come from
 import numpy as np
 import pytest
 import torch
+from fixtures.eval_datasets import without_disparity_fits
 from torch import nn
 
 from gp2 import models
@@ -223,17 +224,7 @@ def test_saved_predictions_reproduce_the_run(tmp_path):
     # Scale-only scores replay exactly from the saved GT-size log depth; the scale-and-shift
     # ones and the disparity-shift error were fitted to the network's disparity resized in
     # disparity, which the file cannot hold.
-    def scale_only(rows):
-        return [
-            {
-                k: v
-                for k, v in r.items()
-                if not k.startswith("scale_shift_") and k != "disparity_shift_err"
-            }
-            for r in rows
-        ]
-
-    assert scale_only(again["rows"]) == scale_only(first["rows"])
+    assert without_disparity_fits(again["rows"]) == without_disparity_fits(first["rows"])
 
 
 # --- datasets ------------------------------------------------------------------------------------
