@@ -62,5 +62,5 @@ demo:
   max_scale_delta1_err: 0.08      # issue #12's targets, checked as PASS/FAIL lines
   max_affine_delta1_err: 0.05
   min_shift_err_ratio: 5.0
-  seed_spread: docs/results/ablation_quick.json
+  seed_spread: docs/results/ablation.json   # the default ablation (same recipe); none until it is run
   seed_cells: {gp2: gp2_r0.2, utss_only: utss_only}
