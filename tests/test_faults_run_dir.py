@@ -5,19 +5,17 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 import torch
-import yaml
 
 from gp2.config import from_dict
 from gp2.engine import checkpoint as checkpoint_module
 from gp2.engine.checkpoint import CheckpointManager, save_checkpoint
 from gp2.engine.runlock import RunLock, RunLockedError
 from gp2.engine.trainer import Trainer
-from tests.test_trainer import REPO, tiny_tree
+from tests.test_trainer import start_long_training, tiny_tree
 
 
 def _state(step: int) -> dict:
@@ -32,15 +30,8 @@ def _dead_pid() -> int:
 
 def test_concurrent_training_refuses_naming_the_holder_and_sigterm_exits_143(tmp_path):
     run_dir = tmp_path / "run"
-    config = tmp_path / "long.yaml"
-    config.write_text(yaml.safe_dump(tiny_tree(run_dir, 100_000)))
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, str(REPO / "scripts" / "train.py"), "--config", str(config)]
-    process = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
+    process = start_long_training(run_dir, tmp_path / "long.yaml")
     try:
-        deadline = time.monotonic() + 60
-        while not (run_dir / "config.yaml").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
         with pytest.raises(RunLockedError, match=f"PID {process.pid} .*train.py") as err:
             Trainer(from_dict(tiny_tree(run_dir, 3)))
         assert "\n" not in str(err.value)

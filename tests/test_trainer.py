@@ -185,9 +185,9 @@ def test_run_dir_holds_config_checkpoints_events_and_best(tmp_path):
     assert load_model(tmp_path / "best.pt").config == trainer.model.config
 
 
-def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
-    run_dir = tmp_path / "run"
-    config = tmp_path / "kill.yaml"
+def start_long_training(run_dir: Path, config: Path) -> subprocess.Popen:
+    """``scripts/train.py`` on a tiny 100 000-step run in a subprocess, returned once it has
+    written its config (so it holds the run directory and trains)."""
     config.write_text(yaml.safe_dump(tiny_tree(run_dir, 100_000)))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = [sys.executable, str(REPO / "scripts" / "train.py"), "--config", str(config)]
@@ -195,6 +195,12 @@ def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
     deadline = time.monotonic() + 60
     while not (run_dir / "config.yaml").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
+    return process
+
+
+def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
+    run_dir = tmp_path / "run"
+    process = start_long_training(run_dir, tmp_path / "kill.yaml")
     time.sleep(1.0)
     process.send_signal(signal.SIGTERM)
     stdout, _ = process.communicate(timeout=60)
