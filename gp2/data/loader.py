@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from gp2.data.base import Transform
+from gp2.data.batch_pool import BatchPool
 from gp2.data.mixture import Draw, MixtureDataset, MixtureSampler
 from gp2.data.transforms import collate
 from gp2.structures import Batch
@@ -53,11 +54,14 @@ def seed_worker(worker_id: int, seed: int, rank: int) -> None:
     torch.manual_seed(int(state[0]) << 32 | int(state[1]))
 
 
-def init_worker(worker_id: int, seed: int, rank: int) -> None:
-    """Worker start-up: seeds (:func:`seed_worker`) and one OpenCV thread per worker, so that
-    many workers do not oversubscribe the cores (torch already uses one thread in workers)."""
+def init_worker(worker_id: int, seed: int, rank: int, pool: BatchPool | None = None) -> None:
+    """Worker start-up: seeds (:func:`seed_worker`), one OpenCV thread per worker, so that
+    many workers do not oversubscribe the cores (torch already uses one thread in workers), and
+    the worker's side of the batch ``pool``."""
     seed_worker(worker_id, seed, rank)
     cv2.setNumThreads(1)
+    if pool is not None:
+        pool.start_worker(worker_id)
 
 
 class TrainLoader:
@@ -68,10 +72,12 @@ class TrainLoader:
         dataset: MixtureDataset,
         sampler: MixtureSampler,
         batch_size: int,
+        pool: BatchPool | None = None,
         **dataloader_options: Any,
     ) -> None:
         self.dataset = dataset
         self.sampler = sampler
+        self.pool = pool  # the workers' reused shared-memory batches (gp2.data.batch_pool)
         self.batch_sampler = MixtureBatchSampler(sampler, batch_size)
         self.dataloader = torch.utils.data.DataLoader(
             dataset, batch_sampler=self.batch_sampler, collate_fn=collate, **dataloader_options
@@ -92,6 +98,8 @@ class TrainLoader:
             self.batch_sampler.start = self.num_batches * self.batch_size
             self._iterator = iter(self.dataloader)
         batch = next(self._iterator)
+        if self.pool is not None:
+            batch = self.pool.materialize(batch)
         self.num_batches += 1
         self.sampler.num_draws = self.num_batches * self.batch_size
         return batch
@@ -120,6 +128,7 @@ def build_train_loader(
     pin_memory: bool | None = None,
     persistent_workers: bool = True,
     prefetch_factor: int = 2,
+    reuse_shared_memory: bool = True,
 ) -> TrainLoader:
     """Infinite training batches from an equal-probability (or ``weights``) dataset mixture.
 
@@ -135,6 +144,9 @@ def build_train_loader(
         pin_memory: page-locked batches for fast host-to-GPU copies (default: if CUDA exists).
         persistent_workers: keep workers alive across iterator rebuilds (resume).
         prefetch_factor: batches each worker loads ahead.
+        reuse_shared_memory: workers write batches into shared memory they reuse once the
+            consumer has dropped a batch (``gp2.data.batch_pool``; needs forked workers), else
+            into fresh shared memory per batch, torch's default. Same values either way.
     """
     mixture = MixtureDataset(datasets, transform)
     sampler = MixtureSampler(mixture.sizes, weights, seed, rank, world_size)
@@ -146,14 +158,18 @@ def build_train_loader(
             int(np.random.SeedSequence([seed, rank]).generate_state(1)[0])
         ),
     }
+    pool = None
     if num_workers > 0:
+        if reuse_shared_memory and BatchPool.enabled():
+            # A worker's slots: its prefetched batches, the consumer's batch and the next one.
+            pool = BatchPool(num_workers, capacity=prefetch_factor + 2)
         # Workers are forked from this process: a fork taken while cv2's thread pool has idle
         # threads leaves the child's cv2.setNumThreads waiting forever on threads it does not
         # have. A one-thread pool in the parent has none (the workers do the image work anyway).
         cv2.setNumThreads(1)
         options.update(
-            worker_init_fn=functools.partial(init_worker, seed=seed, rank=rank),
+            worker_init_fn=functools.partial(init_worker, seed=seed, rank=rank, pool=pool),
             persistent_workers=persistent_workers,
             prefetch_factor=prefetch_factor,
         )
-    return TrainLoader(mixture, sampler, batch_size, **options)
+    return TrainLoader(mixture, sampler, batch_size, pool, **options)

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from gp2.data.base import RawSample, Transform
+from gp2.data.batch_pool import worker_pool
 from gp2.data.io import DecodeHint, Reduction
 from gp2.geometry import resize_affine
 from gp2.structures import Batch, Sample, TargetKind, is_uts
@@ -570,14 +571,16 @@ def collate(samples: Sequence[Sample], shared: bool | None = None) -> Batch:
     ``target_kind``, ``dataset``, ``id``, ``num_skipped_per_sample`` (unreadable files each
     sample replaced, for per-dataset counts), ``num_skipped`` (their sum), ``intrinsics [B,3,3]``,
     ``normals``, ``plane_id`` when every sample has them. The tensors are stacked into shared
-    memory when ``shared`` (default: when called in a loader worker, see :func:`_stack`).
+    memory when ``shared`` (default: when called in a loader worker, see :func:`_stack`), in a
+    pooled loader worker into a reused slot, which the loader turns into tensors
+    (``gp2.data.batch_pool``).
     """
     if not samples:
         raise ValueError("collate needs at least one sample")
     first = samples[0]
     if shared is None:
         shared = torch.utils.data.get_worker_info() is not None
-    batch: Batch = {}  # type: ignore[typeddict-item]  (filled key by key below)
+    stacked: dict[str, list[torch.Tensor]] = {}
     for key in _STACKED + _STACKED_IF_ALL:
         if key in _STACKED_IF_ALL and not all(s.get(key) is not None for s in samples):
             continue
@@ -590,10 +593,19 @@ def collate(samples: Sequence[Sample], shared: bool | None = None) -> Batch:
                     f"{tuple(values[0].shape)}; a training batch needs one size (crop with "
                     f"build_train_transform)"
                 )
-        batch[key] = _stack(values, shared)
+        stacked[key] = values
+    uts = [is_uts(s["supervision"]) for s in samples]
+    # In a pooled loader worker the tensors go into a reused slot (gp2.data.batch_pool) and the
+    # batch holds references until the loader views them; else they are stacked here.
+    pool = worker_pool() if shared else None
+    tensors = pool.stack({**stacked, "is_uts": [torch.tensor(u) for u in uts]}) if pool else None
+    if tensors is None:
+        tensors = {key: _stack(values, shared) for key, values in stacked.items()}
+        tensors["is_uts"] = torch.tensor(uts)
+    batch: Batch = {key: tensors[key] for key in stacked}  # type: ignore[assignment]
     for key in _LISTED:
         batch[key] = [s.get(key) for s in samples]
-    batch["is_uts"] = torch.tensor([is_uts(s["supervision"]) for s in samples])
+    batch["is_uts"] = tensors["is_uts"]
     batch["num_skipped_per_sample"] = [int(s.get("num_skipped", 0)) for s in samples]
     batch["num_skipped"] = sum(batch["num_skipped_per_sample"])
     return batch
