@@ -4,13 +4,15 @@ Each ``--shape`` writes synthetic files at its dataset's real resolution and in 
 into a temporary folder (the real layout, listed by the adapter's own ``scan`` where it has one),
 reads them through the registered adapter and ``build_train_loader`` with
 ``build_train_transform`` and prints samples/s in-process and per worker with 2 workers (the main
-process counts as one worker for ``--workers 0``), all in one run. Where reduced JPEG decoding
+process counts as one worker for ``--workers 0``), the workers' batches in reused shared memory
+(the loader's default, ``gp2.data.batch_pool``) and in fresh shared memory (torch's way), all in
+one run. Where reduced JPEG decoding
 applies (``reduced_decode``, see ``gp2.data.io``), the same shape is also timed with it off,
 and the difference of the reduced decode from full decoding + INTER_AREA is measured on a fresh
 image of that size against its uncompressed original. Each setting also gets the CPU time of
 every step of a sample (``time_steps``: each decode by format, the float conversion, the rest of
-the adapter's read, the sample construction, each transform step, collate in private and in
-shared memory), measured after the loaders.
+the adapter's read, the sample construction, each transform step, collate in private, fresh
+shared and reused shared memory), measured after the loaders.
 
     python scripts/benchmark_data.py --shape all --out docs/results/loader.json
     python scripts/benchmark_data.py --shape vga megadepth [--workers 0 2] [--batches 20]
@@ -31,6 +33,7 @@ import argparse
 import contextlib
 import json
 import os
+import pickle
 import platform
 import resource
 import sys
@@ -39,6 +42,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 
 import cv2
@@ -49,6 +53,7 @@ from tqdm import tqdm
 
 from gp2.data.adapters.holopix50k import Holopix50k, cache_path
 from gp2.data.base import DepthDataset
+from gp2.data.batch_pool import BatchPool, acting_as_worker
 from gp2.data.build import build_dataset
 from gp2.data.io import (
     REDUCED_COLOR_FLAGS,
@@ -268,19 +273,23 @@ WRITERS: dict[str, Callable[[Path, int, tuple[int, int]], DepthDataset]] = {
 # --- measurements -------------------------------------------------------------------------------
 
 
-def time_loader(dataset, transform, num_workers: int, batch_size: int, num_batches: int):
+def time_loader(
+    dataset, transform, num_workers: int, batch_size: int, num_batches: int, reuse: bool = True
+):
     """Samples per wall-clock second of the loader after two warm-up batches (worker start-up
     excluded); in-process also samples per CPU second of this process: what a worker with a core
     of its own would deliver, which other work sharing the cores changes little, and this
     process's minor page faults per sample (fresh memory the kernel maps in: part of that CPU
     time, which falls as the heap settles). (Workers' CPU time is not comparable: they
-    also fill the prefetch queue beyond the batches timed.)"""
+    also fill the prefetch queue beyond the batches timed.) ``reuse``: workers write batches
+    into reused shared memory (the loader's default) or fresh shared memory (torch's way)."""
     batches = build_train_loader(
         [dataset],
         batch_size=batch_size,
         transform=transform,
         num_workers=num_workers,
         prefetch_factor=4,
+        reuse_shared_memory=reuse,
     )
     for _ in range(2):
         next(batches)
@@ -350,7 +359,9 @@ def time_steps(dataset, transform, num_samples: int, batch_size: int) -> dict[st
     column; ``read, rest``: the rest of the adapter's ``read`` (other files such as h5/npz,
     map conversions, checks, paths); ``sample``: ``to_sample`` and the supervision served
     (``get`` minus ``read``); then the transform's ``check_sample`` and each of its steps;
-    ``collate`` in private memory (in-process) and into shared memory (what a worker does)."""
+    ``collate`` in private memory (in-process), into fresh shared memory (a worker, torch's
+    way) and into reused shared memory (a worker of this loader: ``gp2.data.batch_pool``, its
+    slot released after each batch as a consumer that drops batches does)."""
     cpu, steps = time.process_time, {}
 
     def add(key: str, seconds: float) -> None:
@@ -390,6 +401,16 @@ def time_steps(dataset, transform, num_samples: int, batch_size: int) -> dict[st
         for i in range(num_batches):
             collate(samples[i * batch_size : (i + 1) * batch_size], shared=shared)
         add(key, (cpu() - start) * num_samples / (num_batches * batch_size))
+    pool = BatchPool(1, capacity=2)
+    with acting_as_worker(pool.worker(0)):
+        seconds = 0.0
+        for i in range(-1, num_batches):  # the first batch, which creates the slot, untimed
+            start = cpu()
+            batch = collate(samples[max(i, 0) * batch_size :][:batch_size], shared=True)
+            sent = ForkingPickler.dumps(batch)
+            seconds += (cpu() - start) if i >= 0 else 0.0
+            pool.materialize(pickle.loads(sent))  # then dropped: the slot is released
+    add("collate, reused shared memory", seconds * num_samples / (num_batches * batch_size))
     return {key: 1e3 * seconds / num_samples for key, seconds in steps.items()}
 
 
@@ -463,15 +484,16 @@ def measure(dataset, transform, args: argparse.Namespace) -> dict[str, object]:
     stages = time_stages(dataset, transform, 4 * args.batch_size, args.batch_size)
     rates = {}
     for num_workers in args.workers:
-        rate, per_cpu_second, faults = time_loader(
-            dataset, transform, num_workers, args.batch_size, args.batches
-        )
-        rates[str(num_workers)] = {
-            "total": rate,
-            "per_worker": rate / max(1, num_workers),
-            "per_worker_cpu_second": per_cpu_second,
-            "minor_faults_per_sample": faults,
-        }
+        for reuse in (True, False) if num_workers else (True,):
+            rate, per_cpu_second, faults = time_loader(
+                dataset, transform, num_workers, args.batch_size, args.batches, reuse
+            )
+            rates[str(num_workers) + ("" if reuse else " fresh")] = {
+                "total": rate,
+                "per_worker": rate / max(1, num_workers),
+                "per_worker_cpu_second": per_cpu_second,
+                "minor_faults_per_sample": faults,
+            }
     steps = time_steps(dataset, transform, 4 * args.batch_size, args.batch_size)
     return {
         "stages_ms": stages,

@@ -222,6 +222,14 @@ def loader_idle_table(results_dir: Path) -> str:
     return loader_run(results_dir, "loader_idle.json")
 
 
+def _loader_rate_header(key: str) -> str:
+    """``"0"`` -> in-process; ``"2"`` -> 2 workers (reused shared memory); ``"2 fresh"``."""
+    if key == "0":
+        return "in-process"
+    workers, _, fresh = key.partition(" ")
+    return f"per worker ({workers} workers{', fresh shared memory' if fresh else ''})"
+
+
 def loader_run(results_dir: Path, name: str) -> str:
     """The :func:`loader_table` of the benchmark run in ``name``."""
     data = load_results(results_dir, name)
@@ -244,7 +252,7 @@ def loader_run(results_dir: Path, name: str) -> str:
                 fmt(measured["loadavg"], 1),
             ])  # fmt: skip
     header = ["shape", "files", "W×H", "transform", "JPEG decode",
-              *("in-process" if n == "0" else f"per worker ({n} workers)" for n in workers or []),
+              *(_loader_rate_header(n) for n in workers or []),
               "in-process per CPU-second",
               "ms read / transform / collate", "load avg"]  # fmt: skip
     machine = data["machine"]
@@ -656,7 +664,7 @@ _LOADER_STEPS = ("image to float", "read, rest", "sample", "check_sample", "Rand
 def loader_steps_table(results_dir: Path) -> str:
     """CPU milliseconds per sample of each step (``time_steps`` of the benchmark), their sum
     in-process, the in-process loader's CPU time per sample and its page faults, and the
-    collate a worker does instead (into shared memory)."""
+    collate a worker does instead (into fresh or reused shared memory)."""
     data = load_results(results_dir, "loader.json")
     rows = []
     for name, shape in data["shapes"].items():
@@ -677,7 +685,9 @@ def loader_steps_table(results_dir: Path) -> str:
                 fmt(1e3 / per_cpu if per_cpu else None, 1),
                 fmt(in_process.get("minor_faults_per_sample"), 0),
                 fmt(steps.get("collate, shared memory"), 2),
+                fmt(steps.get("collate, reused shared memory"), 2),
             ])  # fmt: skip
     header = ["shape", "JPEG decode", "decode", *_LOADER_STEPS, "sum",
-              "in-process loader CPU ms", "its page faults", "collate in a worker"]  # fmt: skip
+              "in-process loader CPU ms", "its page faults", "collate in a worker, fresh",
+              "collate in a worker, reused"]  # fmt: skip
     return markdown_table(header, rows)
