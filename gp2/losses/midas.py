@@ -37,7 +37,7 @@ def trimmed_abs_sum(residual: Tensor, valid: Tensor, trim: float) -> Tensor:
     """
     magnitude = residual.abs()
     count = valid.sum(dim=(1, 2, 3))
-    drop = count - torch.floor((1.0 - trim) * count.float()).long()
+    drop = count - torch.floor((1.0 - trim) * count.double()).long()  # as math.floor((1-trim)*M)
     flat = torch.where(valid, magnitude, float("-inf")).flatten(1)
     largest = torch.topk(flat, int(drop.max()), dim=1, sorted=True).values
     rank = torch.arange(largest.shape[1], device=flat.device).unsqueeze(0)
