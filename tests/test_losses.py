@@ -144,6 +144,58 @@ def test_midas_total_is_ssi_plus_half_gradient():
     assert torch.allclose(losses.midas_loss(l, d, m), expect, atol=1e-6)
 
 
+# --- MiDaS's trimmed sum, its top-k sized from the shape alone ----------------------------------
+
+
+@pytest.mark.parametrize("trim", [0.0, 1e-9, 0.1, 0.2, 0.3, 1 / 3, 0.5, 0.9, 0.999999, 1.0])
+def test_the_static_top_k_size_bounds_every_drop_count(trim):
+    from gp2.losses import midas
+
+    kept = midas.kept_count(torch.arange(1001), trim).tolist()
+    assert kept == [math.floor((1 - trim) * c) for c in range(1001)]  # as the references
+    for n in (0, 1, 2, 7, 90, 1000, 384 * 384):
+        count = torch.arange(n + 1)
+        largest_drop = int((count - midas.kept_count(count, trim)).max())
+        assert largest_drop <= midas.drop_bound(n, trim) <= largest_drop + 2, n
+
+
+def ref_trimmed_abs_sum(residual, valid, trim):
+    """Each image's valid ``|residual|`` sorted ascending, the smallest floor((1-trim)M) summed."""
+    kept = []
+    for r, v in zip(residual, valid):
+        magnitude = r[v].abs().double().sort().values
+        kept.append(magnitude[: math.floor((1 - trim) * magnitude.numel())].sum())
+    return torch.stack(kept)
+
+
+@pytest.mark.parametrize("trim", [0.0, 0.2, 0.3, 0.5, 0.9, 0.999999, 1.0])
+@pytest.mark.parametrize(("h", "w"), [(1, 1), (1, 5), (7, 9), (48, 64)])
+def test_trimmed_abs_sum_matches_sorting_each_image(trim, h, w):
+    """Images all valid, none valid (exactly 0), 3 valid and about 60% valid, in one batch; the
+    dropped residuals and the invalid pixels get exactly zero gradient."""
+    from gp2.losses import midas
+
+    g = torch.Generator().manual_seed(h * w)
+    valid = torch.zeros(4, 1, h * w, dtype=torch.bool)
+    valid[0] = True
+    valid[2, 0, torch.randperm(h * w, generator=g)[:3]] = True
+    valid[3] = torch.rand(1, h * w, generator=g) < 0.6
+    valid = valid.view(4, 1, h, w)
+    residual = torch.randn(4, 1, h, w, generator=g).requires_grad_(True)
+    got = midas.trimmed_abs_sum(residual, valid, trim)
+    assert got.dtype == torch.float32 and got[1] == 0
+    # The full sum minus the largest rounds like the full sum: measured <= 2.1e-7 of it.
+    full = (residual.abs() * valid).sum(dim=(1, 2, 3)).double()
+    error = (got.double() - ref_trimmed_abs_sum(residual.detach(), valid, trim)).abs()
+    assert (error <= 4e-7 * full).all(), (error / full).max()
+    got.sum().backward()
+    magnitude = torch.where(valid, residual.detach().abs(), math.inf).flatten(1)
+    keep = midas.kept_count(valid.sum(dim=(1, 2, 3)), trim)
+    ranks = magnitude.argsort(dim=1).argsort(dim=1).view_as(residual)
+    kept = ranks < keep.view(-1, 1, 1, 1)
+    assert torch.equal(residual.grad, torch.where(kept, residual.detach().sign(), 0.0))
+
+
 def test_silog_lambda_one_equals_pairwise_form():
     l, d, m, _ = make_batch(4, b=1, h=5, w=6)
     g = l[m] - torch.log(d[m])

@@ -127,14 +127,7 @@ def test_non_logging_steps_read_nothing_back(
     assert summary["step"] == 10 and summary["num_nonfinite"] == 0
 
 
-# MiDaS's trimmed sum sizes its top-k by the batch's largest trim count (losses.midas,
-# trimmed_abs_sum: int(drop.max())), one read a step.
-SIZED_ON_THE_HOST = pytest.mark.xfail(strict=True, reason="midas reads its top-k size")
-
-
-@pytest.mark.parametrize(
-    "name", [pytest.param(n, marks=SIZED_ON_THE_HOST) if "midas" in n else n for n in loss_names()]
-)
+@pytest.mark.parametrize("name", loss_names())
 def test_every_loss_reads_nothing_back_on_a_mixed_batch(monkeypatch, name):
     l, d, m, _ = make_batch(5, b=4, h=16, w=16)
     u = torch.tensor([True, False, False, True])

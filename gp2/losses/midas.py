@@ -7,6 +7,8 @@ over the whole batch; this does not).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -29,17 +31,47 @@ def normalise_median_mad(x: Tensor, p: Prepared, eps: float = 1e-6) -> Tensor:
     return centred / mad
 
 
+def kept_count(count: Tensor, trim: float) -> Tensor:
+    """``floor((1 - trim) * count)``, the residuals an image of ``count`` valid pixels keeps.
+
+    In float64, as ``math.floor`` computes it (a float32 product keeps one fewer at some counts,
+    e.g. trim 0.3 and 90 pixels).
+    """
+    return torch.floor((1.0 - trim) * count.double()).long()
+
+
+def drop_bound(num_pixels: int, trim: float) -> int:
+    """``min(N, floor(trim * N) + 2)``: at least ``count - kept_count(count)`` for every
+    ``count <= N``, from the shape alone, for ``0 <= trim <= 1`` and ``N < 2**52``.
+
+    Why: the two float64 roundings in :func:`kept_count` move ``(1 - trim) * count`` by less
+    than 1, so it keeps at least ``floor((1 - trim) * count) - 1`` and drops at most
+    ``ceil(trim * count) + 1 <= floor(trim * N) + 2``, and rounding ``trim * N`` to float64
+    never lowers its ``floor``. At most 2 above the largest drop (tests/test_losses.py).
+    """
+    return min(num_pixels, math.floor(trim * num_pixels) + 2)
+
+
 def trimmed_abs_sum(residual: Tensor, valid: Tensor, trim: float) -> Tensor:
     """Sum of the smallest ``floor((1 - trim) * M)`` values of ``|residual|`` per image, ``[B]``.
 
     Computed as the full sum minus the largest ``M - keep`` (``topk``), about 2x faster than a
-    full sort of each image.
+    full sort of each image. The top-k is sized by :func:`drop_bound` from the shape, so
+    nothing is read back from the device (docs/design.md §7); each image's dropped values are
+    summed over that fixed-length vector, zeros past its own count. That regroups the float32
+    sum: the values match a top-k sized by the batch's largest drop to float rounding (max
+    relative difference 4.3e-7 in ``midas_ssi_loss`` and ``build_loss("midas")``, trim 0.2, on
+    500 random batches of 4..384 pixels a side and masks with all, none or 10-40 valid pixels;
+    both within 7e-7, relative, of a float64 sum of the same residuals; tests/test_losses.py
+    checks against sorting each image). The rounding scales with the full sum (measured within
+    2.1e-7 of it), so a trim near 1 leaves a small result with a larger relative error, as
+    before. Dropped residuals get zero gradient.
     """
     magnitude = residual.abs()
     count = valid.sum(dim=(1, 2, 3))
-    drop = count - torch.floor((1.0 - trim) * count.double()).long()  # as math.floor((1-trim)*M)
+    drop = count - kept_count(count, trim)
     flat = torch.where(valid, magnitude, float("-inf")).flatten(1)
-    largest = torch.topk(flat, int(drop.max()), dim=1, sorted=True).values
+    largest = torch.topk(flat, drop_bound(flat.shape[1], trim), dim=1, sorted=True).values
     rank = torch.arange(largest.shape[1], device=flat.device).unsqueeze(0)
     dropped = torch.where(rank < drop.unsqueeze(1), largest, 0.0).sum(dim=1)
     return (magnitude * valid).sum(dim=(1, 2, 3)) - dropped
