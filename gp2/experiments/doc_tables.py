@@ -216,12 +216,6 @@ def loader_table(results_dir: Path) -> str:
     return loader_run(results_dir, "loader.json")
 
 
-@TABLES.register("loader_idle")
-def loader_idle_table(results_dir: Path) -> str:
-    """The same benchmark with nothing else running (``loader_idle.json``)."""
-    return loader_run(results_dir, "loader_idle.json")
-
-
 def _loader_rate_header(key: str) -> str:
     """``"0"`` -> in-process; ``"2"`` -> 2 workers (reused shared memory); ``"2 fresh"``."""
     if key == "0":
