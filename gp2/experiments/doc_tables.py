@@ -362,6 +362,12 @@ def preprocess_scaling_idle_table(results_dir: Path) -> str:
     return preprocess_scaling_run(results_dir, "preprocess_scaling_idle.json")
 
 
+@TABLES.register("preprocess_scaling_long")
+def preprocess_scaling_long_table(results_dir: Path) -> str:
+    """Holopix50k alone with 16 frames per worker (``preprocess_scaling_long.json``)."""
+    return preprocess_scaling_run(results_dir, "preprocess_scaling_long.json")
+
+
 def preprocess_scaling_run(results_dir: Path, name: str) -> str:
     """Frames/s of the stereo pass per worker count and shape (a benchmark_preprocess JSON),
     the 2-vs-1-worker ratio against its target and its spread over rounds, the ceiling the
