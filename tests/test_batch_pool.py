@@ -143,3 +143,12 @@ def test_collate_in_a_pooled_worker_gives_the_private_batch(pools):
         else:
             assert pooled[key] == value, key
     assert transformed_batch(True)["image"].is_shared()  # outside the block: torch's path
+
+
+def test_workers_not_forked_use_fresh_shared_memory(monkeypatch):
+    monkeypatch.setattr("multiprocessing.get_start_method", lambda allow_none=False: "spawn")
+    assert not BatchPool.enabled()
+    assert loader(num_workers=2).pool is None  # the pipes would not reach spawned workers
+    monkeypatch.setattr("multiprocessing.get_start_method", lambda allow_none=False: None)
+    monkeypatch.setattr("multiprocessing.get_all_start_methods", lambda: ["fork", "spawn"])
+    assert BatchPool.enabled()  # not set yet: the platform's default decides

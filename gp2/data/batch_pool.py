@@ -242,8 +242,10 @@ class BatchPool:
 
     @staticmethod
     def enabled() -> bool:
-        """Whether loader workers will be forked, which the pipes need."""
-        return multiprocessing.get_start_method(allow_none=False) == "fork"
+        """Whether loader workers will be forked, which the pipes need (asked without fixing
+        the start method, which the user may still set)."""
+        method = multiprocessing.get_start_method(allow_none=True)
+        return (method or multiprocessing.get_all_start_methods()[0]) == "fork"
 
     def worker(self, worker_id: int) -> WorkerPool:
         """The pool of worker ``worker_id`` (its side of the release pipe)."""
