@@ -152,3 +152,13 @@ def test_workers_not_forked_use_fresh_shared_memory(monkeypatch):
     monkeypatch.setattr("multiprocessing.get_start_method", lambda allow_none=False: None)
     monkeypatch.setattr("multiprocessing.get_all_start_methods", lambda: ["fork", "spawn"])
     assert BatchPool.enabled()  # not set yet: the platform's default decides
+
+
+def test_a_failed_stack_keeps_its_slot(pools):
+    host, worker = pools
+    bad = fields(0)
+    bad["image"] = [bad["image"][0], bad["image"][1][:, :, :6]]  # sizes differ: stack refuses
+    with pytest.raises(RuntimeError):
+        worker.stack(bad)
+    assert worker.free == {0}
+    assert host.materialize(send(worker.stack(fields(1))))["image"].shape == (2, 3, 5, 7)

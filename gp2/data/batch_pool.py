@@ -192,10 +192,14 @@ class WorkerPool:
         if slot is None:
             return None
         segment = self.segments[slot]
-        for field in fields:
-            size = field.numel * getattr(torch, field.dtype).itemsize
-            out = segment[field.offset : field.offset + size].view(getattr(torch, field.dtype))
-            torch.stack(stacked[field.key], out=out.view(field.shape))
+        try:
+            for field in fields:
+                size = field.numel * getattr(torch, field.dtype).itemsize
+                out = segment[field.offset : field.offset + size].view(getattr(torch, field.dtype))
+                torch.stack(stacked[field.key], out=out.view(field.shape))
+        except BaseException:
+            self.free.add(slot)  # nothing was sent: the slot is still this worker's to use
+            raise
         sent = _SentSlot(self, slot, fields)
         return {field.key: _PickledField(sent, field.key) for field in fields}
 
