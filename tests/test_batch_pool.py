@@ -162,3 +162,15 @@ def test_a_failed_stack_keeps_its_slot(pools):
         worker.stack(bad)
     assert worker.free == {0}
     assert host.materialize(send(worker.stack(fields(1))))["image"].shape == (2, 3, 5, 7)
+
+
+def test_full_shared_memory_stops_growing_the_pool(pools, monkeypatch):
+    host, worker = pools
+    kept = host.materialize(send(worker.stack(fields(0))))
+
+    def full(self):
+        raise RuntimeError("unable to allocate shared memory")
+
+    monkeypatch.setattr(torch.Tensor, "share_memory_", full)
+    assert worker.stack(fields(1)) is None  # the caller's fresh path reports it, if it fails
+    assert worker.capacity == 1 and torch.equal(kept["image"], torch.stack(fields(0)["image"]))

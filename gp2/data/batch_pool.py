@@ -181,7 +181,12 @@ class WorkerPool:
                 return slot
         if len(self.segments) >= self.capacity:
             return None
-        self.segments.append(torch.empty(nbytes, dtype=torch.uint8).share_memory_())
+        try:
+            segment = torch.empty(nbytes, dtype=torch.uint8).share_memory_()
+        except RuntimeError:  # shared memory full (e.g. a small /dev/shm): keep what we have
+            self.capacity = len(self.segments)
+            return None
+        self.segments.append(segment)
         return len(self.segments) - 1
 
     def stack(self, stacked: Mapping[str, list[torch.Tensor]]) -> dict[str, Any] | None:
