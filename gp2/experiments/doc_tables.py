@@ -8,6 +8,7 @@ after a rerun and a test checks that the committed docs equal what their JSON re
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -344,30 +345,6 @@ def _scaling_breakdown(shapes: Sequence[Mapping[str, Any]]) -> str:
     return markdown_table(header, rows)
 
 
-@TABLES.register("preprocess_scaling")
-def preprocess_scaling_table(results_dir: Path) -> str:
-    """The scaling run of ``preprocess_scaling.json`` (see :func:`preprocess_scaling_run`)."""
-    return preprocess_scaling_run(results_dir, "preprocess_scaling.json")
-
-
-@TABLES.register("preprocess_scaling_repeat")
-def preprocess_scaling_repeat_table(results_dir: Path) -> str:
-    """The same benchmark run again minutes later (``preprocess_scaling_repeat.json``)."""
-    return preprocess_scaling_run(results_dir, "preprocess_scaling_repeat.json")
-
-
-@TABLES.register("preprocess_scaling_idle")
-def preprocess_scaling_idle_table(results_dir: Path) -> str:
-    """The same benchmark with nothing else running (``preprocess_scaling_idle.json``)."""
-    return preprocess_scaling_run(results_dir, "preprocess_scaling_idle.json")
-
-
-@TABLES.register("preprocess_scaling_long")
-def preprocess_scaling_long_table(results_dir: Path) -> str:
-    """Holopix50k alone with 16 frames per worker (``preprocess_scaling_long.json``)."""
-    return preprocess_scaling_run(results_dir, "preprocess_scaling_long.json")
-
-
 def preprocess_scaling_run(results_dir: Path, name: str) -> str:
     """Frames/s of the stereo pass per worker count and shape (a benchmark_preprocess JSON),
     the 2-vs-1-worker ratio against its target and its spread over rounds, the ceiling the
@@ -411,6 +388,13 @@ def preprocess_scaling_run(results_dir: Path, name: str) -> str:
         f"`{result['command']}`.\n"
     )
     return markdown_table(header, rows) + note + "\n" + _scaling_breakdown(result["shapes"])
+
+
+# One table per run of scripts/benchmark_preprocess.py: the first, its repeat minutes later,
+# one with nothing else running, and Holopix50k alone with 16 frames per worker.
+for _tag in ("preprocess_scaling", "preprocess_scaling_repeat", "preprocess_scaling_idle",
+             "preprocess_scaling_long"):  # fmt: skip
+    TABLES.register(_tag)(functools.partial(preprocess_scaling_run, name=f"{_tag}.json"))
 
 
 # --- the point-cloud module (issue #16): focal and shift recovery ------------------------------
