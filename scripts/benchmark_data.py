@@ -396,21 +396,21 @@ def time_steps(dataset, transform, num_samples: int, batch_size: int) -> dict[st
             samples.append(sample)
     steps["read, rest"] -= steps["image to float"]
     num_batches = num_samples // batch_size
+    batches = [samples[i * batch_size : (i + 1) * batch_size] for i in range(num_batches)]
+    scale = num_samples / (num_batches * batch_size)
     for key, shared in (("collate", False), ("collate, shared memory", True)):
         start = cpu()
-        for i in range(num_batches):
-            collate(samples[i * batch_size : (i + 1) * batch_size], shared=shared)
-        add(key, (cpu() - start) * num_samples / (num_batches * batch_size))
+        for batch in batches:
+            collate(batch, shared=shared)
+        add(key, (cpu() - start) * scale)
     pool = BatchPool(1, capacity=2)
     with acting_as_worker(pool.worker(0)):
-        seconds = 0.0
-        for i in range(-1, num_batches):  # the first batch, which creates the slot, untimed
+        pool.materialize(pickle.loads(ForkingPickler.dumps(collate(batches[0], shared=True))))
+        for batch in batches:  # the slot made above, reused: what a worker does per batch
             start = cpu()
-            batch = collate(samples[max(i, 0) * batch_size :][:batch_size], shared=True)
-            sent = ForkingPickler.dumps(batch)
-            seconds += (cpu() - start) if i >= 0 else 0.0
+            sent = ForkingPickler.dumps(collate(batch, shared=True))
+            add("collate, reused shared memory", (cpu() - start) * scale)
             pool.materialize(pickle.loads(sent))  # then dropped: the slot is released
-    add("collate, reused shared memory", seconds * num_samples / (num_batches * batch_size))
     return {key: 1e3 * seconds / num_samples for key, seconds in steps.items()}
 
 
