@@ -55,6 +55,10 @@ class Field:
     def numel(self) -> int:
         return int(np.prod(self.shape, dtype=np.int64))
 
+    @property
+    def nbytes(self) -> int:
+        return self.numel * getattr(torch, self.dtype).itemsize
+
 
 def _layout(stacked: Mapping[str, list[torch.Tensor]]) -> tuple[tuple[Field, ...], int]:
     """The fields of a batch in one buffer, each aligned to 64 bytes, and its size in bytes."""
@@ -63,7 +67,7 @@ def _layout(stacked: Mapping[str, list[torch.Tensor]]) -> tuple[tuple[Field, ...
         first = values[0]
         fields.append(Field(key, str(first.dtype).removeprefix("torch."),
                             (len(values), *first.shape), offset))  # fmt: skip
-        offset += -(-len(values) * first.numel() * first.element_size() // _ALIGN) * _ALIGN
+        offset += -(-fields[-1].nbytes // _ALIGN) * _ALIGN
     return tuple(fields), offset
 
 
@@ -199,8 +203,8 @@ class WorkerPool:
         segment = self.segments[slot]
         try:
             for field in fields:
-                size = field.numel * getattr(torch, field.dtype).itemsize
-                out = segment[field.offset : field.offset + size].view(getattr(torch, field.dtype))
+                out = segment[field.offset : field.offset + field.nbytes]
+                out = out.view(getattr(torch, field.dtype))
                 torch.stack(stacked[field.key], out=out.view(field.shape))
         except BaseException:
             self.free.add(slot)  # nothing was sent: the slot is still this worker's to use
