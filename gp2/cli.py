@@ -11,12 +11,14 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Sequence
 
-from gp2.config import ConfigError
-from gp2.data.io import SampleReadError
-from gp2.engine.errors import TrainingError
-from gp2.engine.runlock import RunLockedError
-from gp2.evaluation.evaluator import BadSamplesError
-from gp2.paths import PathEscapeError
+from gp2.errors import (
+    BadSamplesError,
+    ConfigError,
+    PathEscapeError,
+    RunLockedError,
+    SampleReadError,
+    TrainingError,
+)
 
 DEBUG_FLAG = "--debug"
 # (error class, exit code, label); the first matching class wins, so subclasses come first.

@@ -28,6 +28,7 @@ import yaml
 
 from gp2.data import DepthDataset
 from gp2.engine.optim import OPTIMIZERS, SCHEDULES
+from gp2.errors import ConfigError
 from gp2.fileio import write_text_atomic
 from gp2.registry import DATASETS
 from gp2.structures import Alignment
@@ -38,10 +39,6 @@ DATA_ROOT_ENV = "GP2_DATA_ROOT"
 
 Precision = Literal["fp32", "bf16", "fp16"]
 SectionT = TypeVar("SectionT")
-
-
-class ConfigError(ValueError):
-    """A config problem, with the key, the file and the fix in its one-line message."""
 
 
 def _section(cls):

@@ -14,9 +14,7 @@ from __future__ import annotations
 import os
 from pathlib import Path, PurePosixPath
 
-
-class PathEscapeError(ValueError):
-    """A name from a manifest, an id or a folder would reach outside its root."""
+from gp2.errors import PathEscapeError
 
 
 def check_relative_name(name: str, what: str = "name") -> str:

@@ -13,8 +13,8 @@ from fixtures.eval_datasets import write_fixture
 from fixtures.train_datasets import write_nyu_raw
 
 from gp2.data.synthetic import render_scene
-from gp2.engine.errors import TrainingError
 from gp2.engine.runlock import RunLock
+from gp2.errors import TrainingError
 from gp2.evaluation.planarity import planarity_error, plane_fits
 from gp2.evaluation.plot import line_plot
 from gp2.experiments import ablation

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import scipy.io
 
-from gp2.data import SampleReadError, build_dataset, manifest
+from gp2.data import build_dataset, manifest
 from gp2.data.io import write_image_rgb
 from gp2.data.manifest import manifest_write_path, write_manifest
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from tests.fixtures.eval_datasets import WRITERS, depth_pattern, invalid_corner, write_fixture
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from gp2.data import SampleReadError, build_dataset
+from gp2.data import build_dataset
 from gp2.data.adapters import holopix50k, kenburns3d, nyu_raw
 from gp2.data.stereo import keep_image
+from gp2.errors import SampleReadError
 from tests.fixtures import train_datasets as fx
 
 PER_PIXEL = sorted(fx.WRITERS)

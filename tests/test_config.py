@@ -7,7 +7,6 @@ import yaml
 
 from gp2.config import (
     CONFIG_DIR,
-    ConfigError,
     find_config,
     from_dict,
     load_config,
@@ -16,6 +15,7 @@ from gp2.config import (
     to_dict,
     with_overrides,
 )
+from gp2.errors import ConfigError
 from gp2.experiments.demo import demo_config
 
 ALL_CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))

@@ -12,8 +12,8 @@ import torch
 from fixtures.eval_datasets import WRITERS, write_fixture
 
 from gp2.data import build_dataset
+from gp2.errors import BadSamplesError
 from gp2.evaluation import DEPTH_METRICS, evaluate_model
-from gp2.evaluation.evaluator import BadSamplesError
 from gp2.evaluation.pointcloud import read_ply
 from gp2.models import build_model, load_model, save_model
 

@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from gp2.cli import EXIT_CODES, run
-from gp2.config import ConfigError
+from gp2.errors import ConfigError
 from tests.test_trainer import REPO, tiny_tree
 
 CONFIG_ERROR = next(code for cls, code, _ in EXIT_CODES if cls is ConfigError)

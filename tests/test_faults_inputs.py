@@ -14,7 +14,7 @@ from gp2.config import from_dict
 from gp2.data import build_dataset
 from gp2.data.base import SkipLog
 from gp2.engine.trainer import Trainer
-from gp2.evaluation.evaluator import BadSamplesError
+from gp2.errors import BadSamplesError
 from gp2.evaluation.predictions import model_predictor
 from gp2.geometry import log_depth_to_disparity
 from gp2.losses import core

@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from gp2.data import build_dataset
+from gp2.errors import PathEscapeError
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, find_prediction_file
-from gp2.paths import PathEscapeError, contained
+from gp2.paths import contained
 from tests.fixtures import train_datasets as fx
 
 

@@ -6,8 +6,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from gp2.config import ConfigError, from_dict
+from gp2.config import from_dict
 from gp2.engine.trainer import Trainer
+from gp2.errors import ConfigError
 from tests.test_trainer import SIZE, tiny_tree
 
 EVAL_SET = {"name": "synthetic", "split": "test", "protocol": "synthetic"}

@@ -13,8 +13,9 @@ import torch
 from gp2.config import from_dict
 from gp2.engine import checkpoint as checkpoint_module
 from gp2.engine.checkpoint import CheckpointManager, save_checkpoint
-from gp2.engine.runlock import RunLock, RunLockedError
+from gp2.engine.runlock import RunLock
 from gp2.engine.trainer import Trainer
+from gp2.errors import RunLockedError
 from tests.test_trainer import start_long_training, tiny_tree
 
 

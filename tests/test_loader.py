@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from gp2.data.base import DepthDataset
-from gp2.data.io import SampleReadError
 from gp2.data.loader import build_train_loader
 from gp2.data.manifest import write_manifest
 from gp2.data.mixture import MixtureSampler
 from gp2.data.transforms import build_train_transform
+from gp2.errors import SampleReadError
 
 CROP = (8, 8)
 

@@ -7,9 +7,10 @@ import math
 import pytest
 import torch
 
-from gp2.config import ConfigError, from_dict
+from gp2.config import from_dict
 from gp2.data import build_dataset
-from gp2.engine.trainer import Trainer, TrainingError
+from gp2.engine.trainer import Trainer
+from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation.pcm_eval import (
     evaluate_pcm_on_dataset,
     focal_relative_error,

@@ -14,9 +14,10 @@ import pytest
 import torch
 import yaml
 
-from gp2.config import ConfigError, from_dict, load_config
+from gp2.config import from_dict, load_config
 from gp2.engine.distributed import per_rank_batch_size
-from gp2.engine.trainer import Trainer, TrainingError
+from gp2.engine.trainer import Trainer
+from gp2.errors import ConfigError, TrainingError
 from gp2.models import load_model
 
 REPO = Path(__file__).resolve().parents[1]

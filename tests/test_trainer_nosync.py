@@ -17,7 +17,8 @@ from gp2.config import OptimConfig, from_dict
 from gp2.engine import distributed
 from gp2.engine.optim import MaskedStep, build_optimizer
 from gp2.engine.precision import Precision
-from gp2.engine.trainer import Trainer, TrainingError
+from gp2.engine.trainer import Trainer
+from gp2.errors import TrainingError
 from gp2.losses import build_loss, loss_names
 from tests.test_losses import make_batch
 from tests.test_trainer import tiny_tree

@@ -4,8 +4,8 @@ from gp2.data import adapters  # noqa: F401  (registers every adapter)
 from gp2.data.base import DepthDataset
 from gp2.data.build import build_dataset, dataset_names
 from gp2.data.evalsets import open_eval_dataset
-from gp2.data.io import SampleReadError
 from gp2.data.subsets import UtsRatioSplit
+from gp2.errors import SampleReadError
 
 __all__ = [
     "DepthDataset",

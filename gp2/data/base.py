@@ -22,10 +22,10 @@ from typing import Any, ClassVar, Literal, Protocol
 import numpy as np
 import torch
 
-from gp2.data.io import SampleReadError
 from gp2.data.manifest import read_manifest, resolve_manifest
+from gp2.errors import PathEscapeError, SampleReadError
 from gp2.geometry import depth_to_disparity
-from gp2.paths import PathEscapeError, check_relative_name, contained
+from gp2.paths import check_relative_name, contained
 from gp2.structures import Sample, Supervision, TargetKind, gt_grid_fits
 
 SUPERVISIONS = tuple(kind.value for kind in Supervision)

@@ -25,6 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from gp2.errors import SampleReadError
+
 PFM_HEADERS = {b"PF": 3, b"Pf": 1}
 REDUCED_COLOR_FLAGS = {
     2: cv2.IMREAD_REDUCED_COLOR_2,
@@ -34,15 +36,6 @@ REDUCED_COLOR_FLAGS = {
 # Start-of-frame markers (SOF0..SOF15 minus DHT, JPG and DAC), which carry the frame size.
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 _JPEG_STANDALONE = frozenset(range(0xD0, 0xD8)) | {0x01}  # RSTn, TEM: no length field
-
-
-class SampleReadError(RuntimeError):
-    """A file of a sample could not be read or decoded; the message names the file."""
-
-    def __init__(self, path: str | Path, reason: str) -> None:
-        super().__init__(f"{path}: {reason}")
-        self.path = Path(path)
-        self.reason = reason
 
 
 def _require_file(path: str | Path) -> Path:

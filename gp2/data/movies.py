@@ -28,6 +28,7 @@ from gp2.data.stereo import (
     keep_image,
     split_views,
 )
+from gp2.errors import VideoReadError
 from gp2.fileio import atomic_path, write_bytes_atomic, write_text_atomic
 
 FRAME_OPTIONS = (
@@ -104,10 +105,6 @@ def prepare_frame(task: MovieFrame) -> ItemResult:
     row = frame_row(o["split"], task.video, task.index)
     write_frame(task.root, row, left, disparity, valid)
     return ItemResult(row, "kept")
-
-
-class VideoReadError(OSError):
-    """A video cannot be opened or decoded; the message names the file."""
 
 
 def open_video(path: Path) -> tuple[cv2.VideoCapture, float, int]:

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from gp2.config import ConfigError
+from gp2.errors import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,11 +15,9 @@ import sys
 import warnings
 from pathlib import Path
 
+from gp2.errors import RunLockedError
+
 LOCK_NAME = ".lock"
-
-
-class RunLockedError(RuntimeError):
-    """Another live process holds the run directory."""
 
 
 class RunLock:

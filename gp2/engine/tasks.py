@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import Dataset
 
-from gp2.engine.errors import TrainingError
+from gp2.errors import TrainingError
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset
@@ -55,7 +55,7 @@ Autocast = Callable[[], AbstractContextManager]
 
 
 def _config_error(message: str) -> Exception:
-    from gp2.config import ConfigError  # gp2.config imports this module to check task.name
+    from gp2.errors import ConfigError  # gp2.config imports this module to check task.name
 
     return ConfigError(message)
 

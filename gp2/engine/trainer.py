@@ -27,7 +27,7 @@ from torch.utils.data import Dataset
 from torch.utils.tensorboard import SummaryWriter
 from tqdm.auto import tqdm
 
-from gp2.config import Config, ConfigError, from_dict, resolve_root, save_config, to_dict
+from gp2.config import Config, from_dict, resolve_root, save_config, to_dict
 from gp2.data import build_dataset
 from gp2.data.base import SkipLog
 from gp2.data.loader import build_train_loader
@@ -39,11 +39,11 @@ from gp2.engine.checkpoint import (
     load_checkpoint,
     restore_rng_state,
 )
-from gp2.engine.errors import TrainingError
 from gp2.engine.optim import build_optimizer, build_schedule
 from gp2.engine.precision import Precision
 from gp2.engine.runlock import RunLock
 from gp2.engine.tasks import build_task
+from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation.report import depth_triptych_rows
 from gp2.geometry import disparity_to_depth, log_depth_to_depth
 from gp2.structures import Batch, TargetKind

@@ -20,7 +20,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from gp2.data.evalsets import open_eval_dataset
-from gp2.data.io import SampleReadError
+from gp2.errors import BadSamplesError, PathEscapeError, SampleReadError
 from gp2.evaluation.metrics import DEPTH_METRICS, MIN_VALID_PIXELS, POINT_METRICS, mean_over_images
 from gp2.evaluation.predictions import (
     PredictFn,
@@ -49,7 +49,6 @@ from gp2.evaluation.scoring import (
 )
 from gp2.models.inference import network_input_size
 from gp2.models.io import load_eval_model
-from gp2.paths import PathEscapeError
 from gp2.structures import PredictionSpace, Sample
 
 # Names that lived here before the evaluation was split into its roles; kept for callers.
@@ -82,17 +81,6 @@ ROW_KEYS = ("id", "num_valid")
 # What an unreadable sample or prediction file raises (a path escape is never just bad data).
 BAD_SAMPLE_ERRORS = (SampleReadError, OSError, ValueError)
 OnBad = Literal["raise", "skip"]
-
-
-class BadSamplesError(ValueError):
-    """Samples (or their prediction files) could not be read; names every one of them."""
-
-    def __init__(self, dataset: str, bad: list[str], total: int) -> None:
-        super().__init__(
-            f"{dataset}: {len(bad)} of {total} samples could not be read: {'; '.join(bad)}. "
-            f"Fix or re-download them, or skip them (--skip-bad / on_bad='skip')"
-        )
-        self.bad = list(bad)
 
 
 class SampleConsumer(TypingProtocol):

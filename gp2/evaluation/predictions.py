@@ -26,7 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gp2.data.io import SampleReadError, read_pfm, read_png_uint16
+from gp2.data.io import read_pfm, read_png_uint16
+from gp2.errors import SampleReadError
 from gp2.evaluation.scoring import Frame, as_framed
 from gp2.fileio import atomic_path
 from gp2.models.inference import DEFAULT_MAX_PIXELS, check_network_size, network_input_size

@@ -19,8 +19,8 @@ from torch.utils.data import Dataset
 
 from gp2.config import Config, from_dict, load_config, to_dict
 from gp2.data import build_dataset
-from gp2.engine.errors import TrainingError
 from gp2.engine.trainer import Trainer
+from gp2.errors import TrainingError
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.metrics import mean_over_images
 from gp2.evaluation.planarity import planarity_error

@@ -23,8 +23,8 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from gp2.data.base import DepthDataset
-from gp2.data.io import SampleReadError
 from gp2.data.manifest import official_ids
+from gp2.errors import SampleReadError
 from gp2.structures import Supervision, TargetKind
 
 T = TypeVar("T")

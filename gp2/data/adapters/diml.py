@@ -24,7 +24,8 @@ import numpy as np
 
 from gp2.data.adapters.redweb import read_gray_map
 from gp2.data.base import DepthDataset, RawSample
-from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
+from gp2.data.io import read_image_rgb, read_png_uint16
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind
 

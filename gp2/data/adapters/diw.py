@@ -29,7 +29,8 @@ import numpy as np
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, guarded
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb
+from gp2.data.io import read_image_rgb
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 CSV_NAME = "DIW_test.csv"

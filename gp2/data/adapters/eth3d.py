@@ -48,7 +48,8 @@ from gp2.data.adapters._evalbase import (
     read_exact,
 )
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
+from gp2.data.io import read_image_rgb, read_png_uint16
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from gp2.structures import gt_grid_fits
 

@@ -32,10 +32,11 @@ from tqdm import tqdm
 from gp2.data.adapters.megadepth import reading
 from gp2.data.adapters.redweb import find_subdir
 from gp2.data.base import DepthDataset, RawSample
-from gp2.data.io import SampleReadError, full_size, plan_reduction, read_image_rgb
+from gp2.data.io import full_size, plan_reduction, read_image_rgb
 from gp2.data.shards import ItemResult, kept_rows, note_counts
 from gp2.data.stereo import disparity_from_stereo, keep_image
 from gp2.data.transforms import reduce_maps
+from gp2.errors import SampleReadError
 from gp2.fileio import atomic_path
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind

@@ -19,8 +19,9 @@ import numpy as np
 
 from gp2.data.adapters.redweb import find_subdir, read_gray_map
 from gp2.data.base import DepthDataset, RawSample
-from gp2.data.io import SampleReadError, full_size, plan_reduction, read_image_rgb
+from gp2.data.io import full_size, plan_reduction, read_image_rgb
 from gp2.data.transforms import reduce_maps
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind
 

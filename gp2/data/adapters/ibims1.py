@@ -31,7 +31,8 @@ from gp2.data.adapters._evalbase import (
     uint8_rgb,
 )
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
+from gp2.data.io import read_image_rgb, read_png_uint16
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 MAT_DIR, RAW_DIR = "ibims1_core_mat", "ibims1_core_raw"

@@ -26,9 +26,10 @@ import numpy as np
 from tqdm import tqdm
 
 from gp2.data.base import DepthDataset, RawSample
-from gp2.data.io import SampleReadError, full_size, plan_reduction, read_image_rgb
+from gp2.data.io import full_size, plan_reduction, read_image_rgb
 from gp2.data.shards import ItemResult, kept_rows
 from gp2.data.transforms import reduce_maps
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind
 

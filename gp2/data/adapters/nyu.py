@@ -24,7 +24,7 @@ import scipy.io
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded, pinhole
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 LABELED_FILE = "nyu_depth_v2_labeled.mat"

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from gp2.data.base import DepthDataset, RawSample
-from gp2.data.io import SampleReadError
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 from gp2.structures import Supervision, TargetKind
 

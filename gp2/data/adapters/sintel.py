@@ -31,7 +31,8 @@ import numpy as np
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, read_exact, relative
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb
+from gp2.data.io import read_image_rgb
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 TAG = 202021.25

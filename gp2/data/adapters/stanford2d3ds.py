@@ -21,7 +21,8 @@ import numpy as np
 
 from gp2.data.adapters._evalbase import EvalDepthDataset, Survey, check_shape, guarded
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError, read_image_rgb, read_png_uint16
+from gp2.data.io import read_image_rgb, read_png_uint16
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 DEPTH_M_PER_UNIT = 1.0 / 512.0

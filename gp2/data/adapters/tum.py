@@ -25,7 +25,7 @@ from gp2.data.adapters._evalbase import (
     uint8_rgb,
 )
 from gp2.data.base import RawSample
-from gp2.data.io import SampleReadError
+from gp2.errors import SampleReadError
 from gp2.registry import DATASETS
 
 SUFFIX = ".jpg.h5"

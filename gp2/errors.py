@@ -1,0 +1,49 @@
+"""The error classes of gp2, on the ground floor: every module may raise them, and ``gp2.cli``
+maps them to one-line messages and exit codes without importing the modules that raise them.
+
+Each message names the file or key at fault and the fix, on one line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A config problem, with the key, the file and the fix in its one-line message."""
+
+
+class PathEscapeError(ValueError):
+    """A name from a manifest, an id or a folder would reach outside its root."""
+
+
+class RunLockedError(RuntimeError):
+    """Another live process holds the run directory."""
+
+
+class TrainingError(RuntimeError):
+    """Training had to stop (non-finite losses, unreadable data); the message says why."""
+
+
+class SampleReadError(RuntimeError):
+    """A file of a sample could not be read or decoded; the message names the file."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+
+
+class BadSamplesError(ValueError):
+    """Samples (or their prediction files) could not be read; names every one of them."""
+
+    def __init__(self, dataset: str, bad: list[str], total: int) -> None:
+        super().__init__(
+            f"{dataset}: {len(bad)} of {total} samples could not be read: {'; '.join(bad)}. "
+            f"Fix or re-download them, or skip them (--skip-bad / on_bad='skip')"
+        )
+        self.bad = list(bad)
+
+
+class VideoReadError(OSError):
+    """A video cannot be opened or decoded; the message names the file."""
