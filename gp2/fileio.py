@@ -8,10 +8,13 @@ share one and orphans left by a ``kill -9`` are recognisable (:func:`orphaned_te
 
 from __future__ import annotations
 
+import json
+import math
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 TEMP_MARK = ".tmp"
 
@@ -52,6 +55,46 @@ def write_bytes_atomic(path: str | Path, data: bytes, *, fsync: bool = True) -> 
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path, fsync=fsync) as tmp:
         tmp.write_bytes(data)
+
+
+def json_safe(data: Any) -> Any:
+    """``data`` with every non-finite float (NaN, inf) replaced by ``None``: a metric that does
+    not apply to a dataset is ``null`` in JSON, which strict readers accept."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {key: json_safe(value) for key, value in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [json_safe(value) for value in data]
+    return data
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """``data`` as indented, standard JSON (non-finite floats become ``null``), atomically."""
+    path = Path(path)
+    write_text_atomic(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def load_torch_file(path: str | Path, what: str = "checkpoint", map_location: Any = "cpu") -> Any:
+    """A ``torch.save`` file read with ``weights_only=True`` (tensors and plain data, never
+    pickled code). A missing file is a ``FileNotFoundError``, any file torch cannot read this
+    way (truncated, foreign, a pickle payload) a ``ValueError``: one line naming ``what`` and the
+    path, and never the advice to turn ``weights_only`` off."""
+    import torch  # on use: the config and the command lines import this module
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {path} does not exist (or is not a file)")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises many types for truncated or foreign files
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        reason = first if "weights_only" not in first else "not a tensors-only torch file"
+        raise ValueError(
+            f"{what} {path} cannot be read ({reason[:200]}); is it a complete, gp2-readable "
+            f"file? Re-download or re-create it, or pick another"
+        ) from None
 
 
 def orphaned_temp_files(folder: str | Path) -> list[Path]:

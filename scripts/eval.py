@@ -30,8 +30,9 @@ from gp2.evaluation.evaluator import evaluate_predictions, run_on_dataset
 from gp2.evaluation.predictions import PredictionWriter, file_predictor, model_predictor
 from gp2.evaluation.protocols import GroundTruth
 from gp2.evaluation.reference import REFERENCES, compare_lines, reference_row
-from gp2.evaluation.report import markdown_table, write_json, write_rows_csv, write_text
+from gp2.evaluation.report import markdown_table, write_rows_csv, write_text
 from gp2.evaluation.scoring import OrdinalEvaluator
+from gp2.fileio import write_json
 from gp2.models.inference import DEFAULT_MAX_PIXELS
 from gp2.models.io import load_eval_model
 

@@ -29,7 +29,7 @@ import torch
 from gp2.cli import run
 from gp2.data import build_dataset
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset, paired_difference
-from gp2.evaluation.report import write_json
+from gp2.fileio import write_json
 from gp2.models.pcm import load_pcm
 
 REPO = Path(__file__).resolve().parents[1]

@@ -39,7 +39,8 @@ from gp2.cli import run
 from gp2.data.adapters.taskonomy import intrinsics_from_fov
 from gp2.data.io import read_image_rgb, write_png_uint16
 from gp2.evaluation.pointcloud import depth_to_points, write_ply
-from gp2.evaluation.report import colorize_depth, write_json
+from gp2.evaluation.report import colorize_depth
+from gp2.fileio import write_json
 from gp2.models import predict
 from gp2.models.inference import DEFAULT_MAX_PIXELS, frozen_build_seconds, optimize_for_inference
 from gp2.models.io import load_eval_model

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gp2.fileio import atomic_path, orphaned_temp_files
+from gp2.fileio import atomic_path, load_torch_file, orphaned_temp_files
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -31,16 +31,7 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint with ``weights_only=True``; a one-line error names a bad file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # torch raises several types for truncated or foreign files
-        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise ValueError(
-            f"checkpoint {path} cannot be read ({reason}); delete it or pick another"
-        ) from None
+    state = load_torch_file(path, "checkpoint", map_location)
     if not isinstance(state, dict) or "model" not in state or "model_config" not in state:
         raise ValueError(f"checkpoint {path} lacks 'model'/'model_config'; not a gp2 checkpoint")
     return state

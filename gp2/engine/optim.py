@@ -1,7 +1,8 @@
 """Optimizers and learning-rate schedules by name (docs/design.md §7).
 
-``OPTIMIZERS`` and ``SCHEDULES`` hold what ``optim.name`` and ``optim.scheduler`` may say; the
-config checks its values against them, so a typo fails at load time with the known names. A
+``OPTIMIZERS`` and ``SCHEDULES`` hold what ``optim.name`` and ``optim.scheduler`` may say;
+:func:`check_optim_names` looks both up before the trainer builds anything, so a typo fails
+with the known names. A
 schedule is the learning-rate multiplier after the shared linear warm-up.
 """
 
@@ -9,15 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
 
 import torch
 from timm.optim import create_optimizer_v2
 
+from gp2.config import OptimConfig
+from gp2.errors import ConfigError
 from gp2.registry import Registry
-
-if TYPE_CHECKING:  # gp2.config checks names against these registries at import time
-    from gp2.config import OptimConfig
 
 OptimizerBuilder = Callable[["OptimConfig", "torch.nn.Module | Iterable"], torch.optim.Optimizer]
 # factor(step, schedule) -> lr multiplier, for steps at or after the end of warm-up
@@ -46,6 +45,19 @@ def _timm_optimizer(name: str) -> OptimizerBuilder:
 # (k=6, alpha=0.5), the GP² recipe.
 for _name in ("sgd", "momentum", "adam", "adamw", "radam", "lookahead_radam", "lookahead_adamw"):
     OPTIMIZERS.register(_name)(_timm_optimizer(_name))
+
+
+def check_optim_names(cfg: OptimConfig) -> None:
+    """``optim.name`` and ``optim.scheduler`` are registered; a :class:`ConfigError` listing the
+    known names otherwise."""
+    for key, registry, name in (
+        ("optim.name", OPTIMIZERS, cfg.name),
+        ("optim.scheduler", SCHEDULES, cfg.scheduler),
+    ):
+        try:
+            registry.get(name)
+        except KeyError as err:
+            raise ConfigError(f"{key}: {err.args[0]}") from None
 
 
 def build_optimizer(

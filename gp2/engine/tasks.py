@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import Dataset
 
-from gp2.errors import TrainingError
+from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset
@@ -52,12 +52,6 @@ if TYPE_CHECKING:
 
 TASKS: Registry[type[Task]] = Registry("task")
 Autocast = Callable[[], AbstractContextManager]
-
-
-def _config_error(message: str) -> Exception:
-    from gp2.errors import ConfigError  # gp2.config imports this module to check task.name
-
-    return ConfigError(message)
 
 
 class Task:
@@ -99,19 +93,24 @@ class DepthTask(Task):
 
     def check_config(self) -> None:
         if self.options:
-            raise _config_error(f"task.options: the depth task takes none, got {self.options}")
+            raise ConfigError(f"task.options: the depth task takes none, got {self.options}")
         cfg, points = self.cfg, False
+        alignment, _, metric = cfg.eval.best_metric.partition("/")
+        if alignment not in {a.value for a in Alignment} or not metric:
+            raise ConfigError(
+                f"eval.best_metric {cfg.eval.best_metric!r} must be scale/<metric> or "
+                f"scale_shift/<metric>"
+            )
         for i, spec in enumerate(cfg.eval.sets):
             try:
                 points |= get_protocol(spec.protocol or spec.name).points
             except KeyError as err:
-                raise _config_error(f"eval.sets.{i}.protocol: {err.args[0]}") from None
-        metric = cfg.eval.best_metric.partition("/")[2]
+                raise ConfigError(f"eval.sets.{i}.protocol: {err.args[0]}") from None
         known = DEPTH_METRICS + (POINT_METRICS if points else ())
         if cfg.eval.sets and metric not in known:
             close = difflib.get_close_matches(metric, known, n=1)
             hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise _config_error(
+            raise ConfigError(
                 f"eval.best_metric {cfg.eval.best_metric!r}: no eval set reports {metric!r}."
                 f"{hint} Known: {', '.join(known)}"
             )
@@ -188,25 +187,25 @@ class PcmTask(Task):
         cfg = self.cfg
         unknown = sorted(set(self.options) - set(self.OPTIONS))
         if unknown:
-            raise _config_error(
+            raise ConfigError(
                 f"task.options: the pcm task takes no {unknown}; options: {', '.join(self.OPTIONS)}"
             )
         if cfg.model.name != PCM_NAME or cfg.loss.name != PCM_NAME:
-            raise _config_error(
+            raise ConfigError(
                 f"task.name=pcm trains model.name=pcm with loss.name=pcm, got model.name="
                 f"{cfg.model.name!r}, loss.name={cfg.loss.name!r}"
             )
         if cfg.model.channels_last or cfg.model.pretrained is not None:
-            raise _config_error(
+            raise ConfigError(
                 "the PCM is no image network: set model.channels_last=false, model.pretrained=null"
             )
         if cfg.train.image_every:
-            raise _config_error("the pcm task logs no images; set train.image_every=0")
+            raise ConfigError("the pcm task logs no images; set train.image_every=0")
         section, _, metric = cfg.eval.best_metric.partition("/")
         from gp2.evaluation.pcm_eval import PCM_METRICS
 
         if cfg.eval.sets and (section not in self.METRIC_SECTIONS or metric not in PCM_METRICS):
-            raise _config_error(
+            raise ConfigError(
                 f"eval.best_metric {cfg.eval.best_metric!r}: the pcm task reports "
                 f"<{'|'.join(self.METRIC_SECTIONS)}>/<{'|'.join(PCM_METRICS)}>, "
                 f"e.g. pcm/focal_rel_err"
@@ -224,7 +223,7 @@ class PcmTask(Task):
         options = dict(self.cfg.loss.options)
         focal_space = options.pop("focal_space", "linear")
         if options or focal_space not in FOCAL_LOSS_SPACES:
-            raise _config_error(
+            raise ConfigError(
                 f"loss.options: the pcm loss takes only focal_space "
                 f"({' or '.join(FOCAL_LOSS_SPACES)}), got {self.cfg.loss.options}"
             )
@@ -278,6 +277,6 @@ def build_task(cfg: Config) -> Task:
     try:
         task = TASKS.get(cfg.task.name)(cfg)
     except KeyError as err:
-        raise _config_error(f"task.name: {err.args[0]}") from None
+        raise ConfigError(f"task.name: {err.args[0]}") from None
     task.check_config()
     return task

@@ -32,11 +32,6 @@ def write_text(path: str | Path, text: str) -> Path:
     return path
 
 
-def write_json(path: str | Path, data: Any) -> Path:
-    """``data`` as indented JSON (NaN-free: missing values are ``null``)."""
-    return write_text(Path(path), json.dumps(data, indent=2, allow_nan=False) + "\n")
-
-
 def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
     """Per-sample rows as CSV, columns in the order of the first row."""
     buffer = io.StringIO()

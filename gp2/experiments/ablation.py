@@ -27,9 +27,10 @@ from gp2.evaluation.planarity import planarity_error
 from gp2.evaluation.plot import line_plot
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
 from gp2.evaluation.protocols import protocol_for
-from gp2.evaluation.report import side_by_side, write_json, write_png
+from gp2.evaluation.report import side_by_side, write_png
 from gp2.evaluation.scoring import ScoredSample
 from gp2.experiments.parallel import spawn_pool
+from gp2.fileio import write_json
 from gp2.models import load_model
 from gp2.structures import Alignment, Sample
 
