@@ -1,11 +1,14 @@
 """Typed, strict experiment configs loaded from YAML (docs/design.md §7).
 
 A config file is YAML whose top-level sections mirror :class:`Config` (``data``, ``model``,
-``task``, ``loss``, ``optim``, ``train``, ``eval``; ``demo`` belongs to the experiment runner in
-``gp2.experiments.demo``, which validates it). ``_base_: [a.yaml, ...]`` (paths relative to
-the file) is merged first, the file on top: mappings merge key by key, everything else is
-replaced. Command-line overrides are dotted ``key=value`` pairs whose values are parsed as YAML
-and then typed by the schema, e.g. ``train.max_steps=200`` or ``data.roots.megadepth=/data/md``.
+``task``, ``loss``, ``optim``, ``train``, ``eval``). An experiment built on top of training (the
+demo's side-by-side runs) reads its own section from the tree of :func:`load_tree` and hands
+the rest to :func:`from_dict`, so the core schema knows no experiment.
+
+``_base_: [a.yaml, ...]`` (paths relative to the file) is merged first, the file on top: mappings
+merge key by key, everything else is replaced. Command-line overrides are dotted ``key=value``
+pairs whose values are parsed as YAML and then typed by the schema, e.g. ``train.max_steps=200``
+or ``data.roots.megadepth=/data/md``.
 
 Every unknown key is an error naming the key, the file that set it and the closest valid key;
 a value of the wrong type is an error naming the key and the expected type.
@@ -15,10 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import inspect
 import math
 import os
-import subprocess
 import types
 import typing
 from pathlib import Path
@@ -26,12 +27,9 @@ from typing import Any, Literal, TypeVar
 
 import yaml
 
-from gp2.data import DepthDataset
-from gp2.engine.optim import OPTIMIZERS, SCHEDULES
 from gp2.errors import ConfigError
 from gp2.fileio import write_text_atomic
-from gp2.registry import DATASETS
-from gp2.structures import Alignment
+from gp2.provenance import provenance_lines
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO_ROOT / "configs"
@@ -235,9 +233,6 @@ class Config:
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
     eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
-    demo: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Settings of the side-by-side runs of ``scripts/train.py``; validated by
-    ``gp2.experiments.demo`` (the training core never reads them)."""
 
     def __post_init__(self) -> None:
         _check_consistency(self)
@@ -261,6 +256,14 @@ def find_config(name_or_path: str | Path) -> Path:
 
 def load_config(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
     """Load, merge bases, apply ``key=value`` overrides and validate into a :class:`Config`."""
+    return from_dict(*load_tree(name_or_path, overrides))
+
+
+def load_tree(
+    name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """The merged YAML tree with the overrides applied, not yet validated, and ``{dotted key:
+    the file (or "command line") that set it}`` for error messages."""
     tree, origins = _load_tree(find_config(name_or_path), stack=())
     for item in overrides:
         key, value = parse_override(item)
@@ -268,7 +271,7 @@ def load_config(name_or_path: str | Path, overrides: list[str] | tuple[str, ...]
         origins[key] = "command line"
         for end in range(1, key.count(".") + 1):
             origins.setdefault(".".join(key.split(".")[:end]), "command line")
-    return from_dict(tree, origins)
+    return tree, origins
 
 
 def from_dict(tree: dict[str, Any], origins: dict[str, str] | None = None) -> Config:
@@ -302,26 +305,25 @@ def with_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Confi
     return from_dict(tree, {key: "override" for key, _ in map(parse_override, overrides)})
 
 
-def save_config(cfg: Config, path: str | Path) -> None:
-    """Write the resolved config (plus the git commit as a comment) atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    header = f"# resolved gp2 config; git commit {git_commit()}\n"
-    write_text_atomic(path, header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
+def save_config(cfg: Config, path: str | Path, notes: list[str] | tuple[str, ...] = ()) -> None:
+    """Write the config atomically, headed by comments: the code and package versions it ran
+    with (:mod:`gp2.provenance`) and ``notes`` (e.g. the weights loaded). ``load_config`` reads
+    the file back into the same config."""
+    lines = ["resolved gp2 config", *provenance_lines(), *notes]
+    header = "".join(f"# {line}\n" for line in lines)
+    write_text_atomic(Path(path), header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
-def git_commit() -> str:
-    """The repository's HEAD commit, or 'unknown' outside a git checkout."""
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+def with_resolved_roots(cfg: Config) -> Config:
+    """``cfg`` with the folder of every dataset it names written into ``data.roots`` (found by
+    :func:`resolve_root`), so that a saved config names the data it ran on, whatever
+    environment variable pointed there."""
+    roots = dict(cfg.data.roots)
+    for spec in cfg.data.train + cfg.eval.sets:
+        if spec.root is None:
+            roots[spec.name] = resolve_root(cfg.data, spec.name)
+    data = dataclasses.replace(cfg.data, roots=roots)
+    return dataclasses.replace(cfg, data=data)
 
 
 def parse_override(item: str) -> tuple[str, Any]:
@@ -550,9 +552,6 @@ def _check_consistency(cfg: Config) -> None:
     for i, spec in enumerate(cfg.data.train):
         if not (spec.weight > 0 and spec.weight < float("inf")):
             raise ConfigError(f"data.train.{i}.weight ({spec.name}) must be finite and > 0")
-    for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets)):
-        for i, spec in enumerate(specs):
-            _check_dataset_spec(f"{key}.{i}", spec)
     for name, value in (
         ("train.max_steps", cfg.train.max_steps),
         ("train.batch_size", cfg.train.batch_size),
@@ -572,69 +571,5 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"data.crop_size {cfg.data.crop_size} must be multiples of 32")
     if not 0.0 <= cfg.data.max_skip_fraction <= 1.0:
         raise ConfigError("data.max_skip_fraction must be in [0, 1]")
-    for key, registry, name in (
-        ("optim.name", OPTIMIZERS, cfg.optim.name),
-        ("optim.scheduler", SCHEDULES, cfg.optim.scheduler),
-    ):
-        try:
-            registry.get(name)
-        except KeyError as err:
-            raise ConfigError(f"{key}: {err.args[0]}") from None
     if cfg.optim.scheduler == "multistep" and not cfg.optim.milestones:
         raise ConfigError("optim.scheduler=multistep needs optim.milestones (steps)")
-    # Imported here: the tasks import the models, losses and evaluation, heavy for a config.
-    from gp2.engine.tasks import TASKS
-
-    try:
-        TASKS.get(cfg.task.name)
-    except KeyError as err:
-        raise ConfigError(f"task.name: {err.args[0]}") from None
-    alignment, _, metric = cfg.eval.best_metric.partition("/")
-    # Other tasks score other things; each checks its own best_metric (Task.check_config).
-    if cfg.task.name != "depth":
-        return
-    if alignment not in {a.value for a in Alignment} or not metric:
-        raise ConfigError(
-            f"eval.best_metric {cfg.eval.best_metric!r} must be scale/<metric> or "
-            f"scale_shift/<metric> (the alignments formerly called uts and utss)"
-        )
-
-
-# Options ``build_dataset`` takes itself (the subset wrapper), besides the adapter's.
-SUBSET_OPTIONS = ("uts_ratio", "part")
-
-
-def _check_dataset_spec(key: str, spec: DatasetSpec) -> None:
-    """The dataset is registered and takes every option given."""
-    try:
-        adapter = DATASETS.get(spec.name)
-    except KeyError as err:
-        raise ConfigError(f"{key}.name: {err.args[0]}") from None
-    accepted = _keyword_options(adapter)
-    if accepted is None:
-        return
-    for option in spec.options:
-        if option not in accepted and option not in SUBSET_OPTIONS:
-            known = sorted(accepted - {"root", "split"}) + list(SUBSET_OPTIONS)
-            close = difflib.get_close_matches(option, known, n=1)
-            hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(
-                f"{key}.options.{option}: {spec.name} takes no option {option!r}.{hint} "
-                f"Options: {', '.join(known)}"
-            )
-
-
-def _keyword_options(adapter: type) -> set[str] | None:
-    """Keyword names ``adapter(...)`` accepts, following ``**kwargs`` up to the dataset base;
-    None when they cannot be told (a ``**kwargs`` that goes elsewhere)."""
-    names: set[str] = set()
-    for cls in adapter.__mro__:
-        if "__init__" not in vars(cls):
-            continue
-        parameters = inspect.signature(cls.__init__).parameters.values()
-        names |= {p.name for p in parameters if p.kind is not p.VAR_KEYWORD} - {"self"}
-        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
-            return names
-        if cls is DepthDataset:
-            return None
-    return None

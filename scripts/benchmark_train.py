@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from gp2.config import load_config
 from gp2.engine.trainer import Trainer
+from gp2.experiments.demo import load_experiment
 
 
 def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
@@ -51,7 +51,7 @@ def benchmark(device: str, args: argparse.Namespace) -> dict[str, float]:
             "train.progress=false",
             "eval.sets=[]",
         ]
-        trainer = Trainer(load_config(args.config, overrides))
+        trainer = Trainer(load_experiment(args.config, overrides)[0])
         trainer.fit()
     threads = torch.get_num_threads()
     timed = trainer.timings[1:]

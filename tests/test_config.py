@@ -15,8 +15,10 @@ from gp2.config import (
     to_dict,
     with_overrides,
 )
+from gp2.engine.optim import check_optim_names
+from gp2.engine.tasks import build_task
 from gp2.errors import ConfigError
-from gp2.experiments.demo import demo_config
+from gp2.experiments.demo import load_experiment
 
 ALL_CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
 
@@ -125,29 +127,33 @@ def test_cross_field_checks(tree_dir):
 def test_optimizer_and_schedule_names_are_checked_against_their_registries(
     tree_dir, override, named, closest
 ):
+    cfg = load_config(tree_dir / "child.yaml", [override])  # the schema holds any name
     with pytest.raises(ConfigError) as err:
-        load_config(tree_dir / "child.yaml", [override])
+        check_optim_names(cfg.optim)
     message = str(err.value)
     assert named in message and f"Did you mean {closest!r}" in message and "\n" not in message
 
 
 def test_best_metric_names_an_alignment_and_a_metric(tree_dir):
     cfg = load_config(tree_dir / "child.yaml", ["eval.best_metric=scale_shift/rel"])
-    assert cfg.eval.best_metric == "scale_shift/rel"
+    assert build_task(cfg).cfg.eval.best_metric == "scale_shift/rel"
     for old in ("uts.delta1_err", "utss/delta1_err", "scale/", "scale"):
+        cfg = load_config(tree_dir / "child.yaml", [f"eval.best_metric={old}"])
         with pytest.raises(ConfigError, match="scale/<metric>"):
-            load_config(tree_dir / "child.yaml", [f"eval.best_metric={old}"])
+            build_task(cfg)
 
 
-def test_demo_section_is_validated_by_the_demo_strictly(tree_dir):
-    cfg = load_config(tree_dir / "child.yaml", ["demo.compare=[utss_only, uts_only]"])
-    assert demo_config(cfg).compare == ("utss_only", "uts_only")
-    assert demo_config(load_config(tree_dir / "child.yaml")).compare == ()
-    typo = load_config(tree_dir / "child.yaml", ["demo.comapre=[utss_only]"])
+def test_the_demo_section_is_the_demo_s_and_the_core_schema_refuses_it(tree_dir):
+    child = tree_dir / "child.yaml"
+    cfg, demo = load_experiment(child, ["demo.compare=[utss_only, uts_only]"])
+    assert demo.compare == ("utss_only", "uts_only") and cfg.loss.name == "gp2"
+    assert load_experiment(child) == (load_config(child), None)  # no section, no demo
+    with pytest.raises(ConfigError, match="unknown config key 'demo'"):
+        load_config(child, ["demo.compare=[utss_only]"])
     with pytest.raises(ConfigError, match="'demo.comapre'.*Did you mean 'demo.compare'"):
-        demo_config(typo)
+        load_experiment(child, ["demo.comapre=[utss_only]"])
     with pytest.raises(ConfigError, match="demo.compare"):
-        demo_config(load_config(tree_dir / "child.yaml", ["demo.compare=3"]))
+        load_experiment(child, ["demo.compare=3"])
 
 
 def test_missing_required_key(tree_dir):
@@ -186,7 +192,7 @@ def test_roots_from_config_or_environment(tree_dir, tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("path", ALL_CONFIGS, ids=lambda p: p.stem)
 def test_every_shipped_config_loads(path):
-    cfg = load_config(path)
+    cfg, _ = load_experiment(path)
     assert cfg.train.max_steps > 0 and cfg.train.run_dir
     assert cfg.train.batch_size > 0
 
@@ -220,14 +226,14 @@ def test_every_shipped_config_names_registered_pieces(path):
     from gp2.evaluation import PROTOCOLS
     from gp2.registry import LOSSES, MODELS
 
-    cfg = load_config(path)
+    cfg, demo = load_experiment(path)
     if cfg.task.name == "depth":
         assert cfg.model.name in MODELS and cfg.loss.name in LOSSES
     else:  # another task builds its own model and loss, and checks their names itself
         from gp2.engine.tasks import build_task
 
         build_task(cfg)
-    assert all(loss in LOSSES for loss in demo_config(cfg).compare)
+    assert demo is None or all(loss in LOSSES for loss in demo.compare)
     for spec in cfg.data.train + cfg.eval.sets:
         assert spec.name in dataset_names(), spec.name
     for spec in cfg.eval.sets:

@@ -6,11 +6,10 @@ import json
 
 import pytest
 
-from gp2.config import load_config
 from gp2.experiments.demo import (
     DemoConfig,
-    demo_config,
     format_results,
+    load_experiment,
     run_experiment,
     seed_spread_note,
     target_checks,
@@ -28,15 +27,15 @@ TINY = [
 
 def _run(tmp_path, parallel: bool):
     flag = "true" if parallel else "false"
-    cfg = load_config(
+    cfg, demo = load_experiment(
         "demo_synthetic", [*TINY, f"train.run_dir={tmp_path}", f"demo.parallel={flag}"]
     )
-    return cfg, run_experiment(cfg)
+    return cfg, demo, run_experiment(cfg, demo)
 
 
 def test_parallel_runs_equal_sequential_runs_and_write_the_results_json(tmp_path):
-    _, sequential = _run(tmp_path / "seq", parallel=False)
-    cfg, parallel = _run(tmp_path / "par", parallel=True)
+    *_, sequential = _run(tmp_path / "seq", parallel=False)
+    cfg, demo, parallel = _run(tmp_path / "par", parallel=True)
     assert list(parallel) == ["gp2", "utss_only"]
     for label in parallel:  # separate processes, same seeds: the same numbers to the bit
         assert parallel[label]["metrics"] == sequential[label]["metrics"]
@@ -47,7 +46,7 @@ def test_parallel_runs_equal_sequential_runs_and_write_the_results_json(tmp_path
     first = parallel["gp2"]["metrics"]["synthetic_test"]
     assert table["gp2"]["uts_delta1_err"] == first["scale"]["delta1_err"]
     assert table["gp2"]["disparity_shift_err"] == first["extra"]["disparity_shift_err"]
-    text = format_results(parallel, demo_config(cfg))
+    text = format_results(parallel, demo)
     assert text.count("synthetic_test") == 2 and text.count("PASS") + text.count("FAIL") == 3
 
 

@@ -63,6 +63,7 @@ def test_a_corrupt_last_pt_resumes_from_the_newest_readable_step_checkpoint(tmp_
     last = tmp_path / "last.pt"
     last.write_bytes(last.read_bytes()[:1000])  # truncated as by a full disk
     with pytest.warns(UserWarning, match=r"last.pt cannot be read.*step_00000004.pt"):
-        trainer = Trainer(from_dict(tiny_tree(tmp_path, 6, train={"save_every": 2})))
+        tree = tiny_tree(tmp_path, 6, train={"save_every": 2, "resume_changes": "allow"})
+        trainer = Trainer(from_dict(tree))
     assert trainer.state.step == 4
     assert trainer.fit()["step"] == 6

@@ -44,7 +44,9 @@ def test_concurrent_training_refuses_naming_the_holder_and_sigterm_exits_143(tmp
     assert process.returncode == 143 and "SIGTERM" in stdout
     assert torch.load(run_dir / "last.pt", weights_only=True)["trainer"]["step"] >= 1
     assert (run_dir / ".lock").read_text() == ""  # released: the next run starts silently
-    Trainer(from_dict(tiny_tree(run_dir, 1_000_000))).lock.release()
+    Trainer(
+        from_dict(tiny_tree(run_dir, 1_000_000, train={"resume_changes": "allow"}))
+    ).lock.release()
 
 
 def test_step_checkpoints_hold_their_own_step_when_last_pt_is_replaced_meanwhile(

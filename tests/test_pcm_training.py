@@ -61,7 +61,8 @@ def pcm_tree(run_dir, max_steps: int, **sections) -> dict:
 def test_pcm_training_resumes_exactly(tmp_path):
     straight = fit(pcm_tree(tmp_path / "straight", 8))
     first = fit(pcm_tree(tmp_path / "resumed", 4))
-    second = fit(pcm_tree(tmp_path / "resumed", 8))  # resume: auto picks up last.pt
+    # A longer run is an explicit change: resume_changes=allow extends it from last.pt.
+    second = fit(pcm_tree(tmp_path / "resumed", 8, train={"resume_changes": "allow"}))
     assert len(straight.losses) == 8 and first.losses + second.losses == straight.losses
     assert len(set(straight.losses)) == len(straight.losses)  # the batches really differ
     expected = straight.model.state_dict()
@@ -239,12 +240,12 @@ def test_predict_focal_auto_writes_the_pcm_focal(tmp_path):
 
 
 def test_a_pcm_run_prints_its_metrics_and_writes_no_depth_table(tmp_path):
-    from gp2.experiments.demo import format_summary, run_experiment
+    from gp2.engine.summary import format_summary
 
     eval_sets = {"sets": [{"name": "synthetic", "split": "test", "options": {"num": 4, **SCENES}}]}
     cfg = from_dict(pcm_tree(tmp_path, 2, eval={**eval_sets, "best_metric": "pcm/focal_rel_err"}))
-    results = run_experiment(cfg)
-    text = format_summary(results, cfg)
+    results = {"pcm": Trainer(cfg).fit()}
+    text = format_summary(results)
     got = results["pcm"]["metrics"]["synthetic_test"]["pcm"]["focal_rel_err"]
     assert f"focal_rel_err {got:.4f}" in text and "nan" not in text
     assert text.count("synthetic_test") == 4  # one line per section

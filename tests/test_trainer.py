@@ -72,7 +72,8 @@ def test_resume_is_exact(tmp_path):
     # 7 steps cross Lookahead's k=6 sync after the resume, so its slow weights must resume too.
     straight = fit(tiny_tree(tmp_path / "straight", 7))
     first = fit(tiny_tree(tmp_path / "resumed", 3))
-    second = fit(tiny_tree(tmp_path / "resumed", 7))  # resume: auto picks up last.pt
+    # A longer run is an explicit change: resume_changes=allow extends it from last.pt.
+    second = fit(tiny_tree(tmp_path / "resumed", 7, train={"resume_changes": "allow"}))
     assert first.losses + second.losses == straight.losses
     expected = straight.model.state_dict()
     for key, value in second.model.state_dict().items():
@@ -211,7 +212,7 @@ def test_sigterm_saves_a_loadable_checkpoint_and_resume_continues(tmp_path):
     step = state["trainer"]["step"]
     assert 1 <= step < 100_000
     assert load_model(run_dir / "last.pt").config["name"] == "tiny_lrn"
-    resumed = tiny_tree(run_dir, step + 2)
+    resumed = tiny_tree(run_dir, step + 2, train={"resume_changes": "allow"})
     assert Trainer(from_dict(resumed)).fit()["step"] == step + 2
     assert torch.load(run_dir / "last.pt", weights_only=True)["trainer"]["step"] == step + 2
 

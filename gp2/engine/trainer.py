@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import random
 import signal
@@ -27,9 +28,17 @@ from torch.utils.data import Dataset
 from torch.utils.tensorboard import SummaryWriter
 from tqdm.auto import tqdm
 
-from gp2.config import Config, from_dict, resolve_root, save_config, to_dict
+from gp2.config import (
+    Config,
+    from_dict,
+    resolve_root,
+    save_config,
+    to_dict,
+    with_resolved_roots,
+)
 from gp2.data import build_dataset
 from gp2.data.base import SkipLog
+from gp2.data.build import check_dataset_options
 from gp2.data.loader import build_train_loader
 from gp2.data.transforms import build_train_transform
 from gp2.engine import distributed
@@ -39,12 +48,13 @@ from gp2.engine.checkpoint import (
     load_checkpoint,
     restore_rng_state,
 )
-from gp2.engine.optim import build_optimizer, build_schedule
+from gp2.engine.optim import build_optimizer, build_schedule, check_optim_names
 from gp2.engine.precision import Precision
 from gp2.engine.runlock import RunLock
 from gp2.engine.tasks import build_task
 from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation.report import depth_triptych_rows
+from gp2.fileio import write_json
 from gp2.geometry import disparity_to_depth, log_depth_to_depth
 from gp2.structures import Batch, TargetKind
 
@@ -55,10 +65,10 @@ SKIPPED_FILE = "skipped.tsv"
 MAX_PENDING_STEPS = 1000
 # The non-finite flag a step leaves on the device: 0 (finite), else what was not.
 NONFINITE = {1: "loss", 2: "gradient"}
-# Config keys a resume may change without train.resume_changes=allow: run length and logging
-# (and settings no step reads). Dotted prefixes.
+# Config keys a resume may change without train.resume_changes=allow: logging and settings no
+# step reads. Dotted prefixes. The run length is not among them: the schedule is built from it,
+# so extending a run is an explicit train.resume_changes=allow.
 RESUMABLE_CHANGES = (
-    "train.max_steps",
     "train.run_dir",
     "train.resume",
     "train.resume_changes",
@@ -69,8 +79,8 @@ RESUMABLE_CHANGES = (
     "train.progress",
     "train.stop_check_every",
     "eval.every",
-    "demo",
 )
+RESULTS_FILE = "results.json"
 
 
 @dataclasses.dataclass
@@ -97,8 +107,8 @@ class Trainer:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
-        for spec in cfg.data.train + cfg.eval.sets:  # a missing root fails before any building
-            resolve_root(cfg.data, spec)
+        check_names(cfg)  # every name and root first, so a typo fails before any building
+        cfg = self.cfg = with_resolved_roots(cfg)
         self.task = build_task(cfg)  # checks the eval sets and best_metric the task reads
         self.dist = distributed.setup(cfg.train.device)
         self.run_dir = Path(cfg.train.run_dir)
@@ -222,16 +232,25 @@ class Trainer:
 
     def fit(self) -> dict[str, Any]:
         """Train until ``train.max_steps`` (or a SIGTERM/SIGINT); returns a summary dict
-        (``signal`` set when a signal stopped it). Releases the run directory's lock."""
+        (``signal`` set when a signal stopped it) and writes it to ``run_dir/results.json``.
+        A run already at ``max_steps`` says so and changes nothing. Releases the run
+        directory's lock."""
+        start = time.perf_counter()
         try:
-            return self._fit()
+            if self.state.step >= self.cfg.train.max_steps:
+                return self._already_finished()
+            summary = self._fit()
         finally:
             self.lock.release()
+        summary["seconds"] = time.perf_counter() - start
+        if self.dist.is_main:
+            write_json(self.run_dir / RESULTS_FILE, summary)
+        return summary
 
     def _fit(self) -> dict[str, Any]:
         cfg = self.cfg.train
         if self.dist.is_main:
-            save_config(self.cfg, self.run_dir / "config.yaml")
+            save_config(self.cfg, self.run_dir / "config.yaml", [self._weights_note()])
             self.writer = SummaryWriter(log_dir=str(self.run_dir))
         iterator = iter(self.loader)
         bar = tqdm(
@@ -265,6 +284,27 @@ class Trainer:
         if self.cfg.eval.sets and not self._should(self.cfg.eval.every):
             self.validate()  # the last step's model is always evaluated
         return self._summary(interrupted=False)
+
+    def _weights_note(self) -> str:
+        """Which initial weights the model loaded (``pretrained_info``, set by
+        ``build_model``: source and sha256), for the saved config and the log."""
+        info = getattr(self.model, "pretrained_info", None)
+        if not info:
+            return f"initial weights: random (model.pretrained={self.cfg.model.pretrained})"
+        return "initial weights: " + ", ".join(f"{k} {v}" for k, v in info.items())
+
+    def _already_finished(self) -> dict[str, Any]:
+        """The recorded summary of a run that has reached ``max_steps``; nothing is written."""
+        step, max_steps = self.state.step, self.cfg.train.max_steps
+        if self.dist.is_main:
+            print(
+                f"{self.run_dir}: already finished (step {step}, train.max_steps={max_steps}); "
+                f"nothing to do. To train on, raise train.max_steps and add "
+                f"train.resume_changes=allow (the schedule is rebuilt for the new length)"
+            )
+        recorded = self.run_dir / RESULTS_FILE
+        summary = json.loads(recorded.read_text()) if recorded.is_file() else {}
+        return {**self._summary(interrupted=False), **summary, "finished_before": True}
 
     def train_step(self, batch: Batch) -> dict[str, Any]:
         """One optimizer step on ``batch``, queued on the device without reading anything back:
@@ -499,6 +539,12 @@ class Trainer:
             "rng": distributed.all_gather_objects(capture_rng_state()),
             "world_size": self.dist.world_size,
             "config": to_dict(self.cfg),
+            # What inference should feed the network by default: the size it was trained and
+            # validated at (``gp2.models.io`` reads it).
+            "input_size": {
+                "crop_size": list(self.cfg.data.crop_size),
+                "short_side": self.cfg.eval.short_side,
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
@@ -545,19 +591,23 @@ class Trainer:
                 raise ConfigError(f"train.resume={resume}: no such checkpoint file")
             state = load_checkpoint(path, map_location="cpu")
         self.load_state_dict(state, source=str(path))
+        if self.state.step >= self.cfg.train.max_steps:
+            return  # finished: fit() says so and changes nothing, whatever else differs
         # A checkpoint without a recorded config (written by other tools) has nothing to compare.
         changed = _config_changes(state["config"], to_dict(self.cfg)) if "config" in state else {}
-        if not changed:
-            return
         listing = "; ".join(f"{key}: {old!r} -> {new!r}" for key, (old, new) in changed.items())
-        if self.cfg.train.resume_changes != "allow":
+        if changed and self.cfg.train.resume_changes != "allow":
+            action = "extend the run" if "train.max_steps" in changed else "apply the change"
             raise ConfigError(
                 f"{path} was trained with another config ({listing}); resume with "
-                f"train.resume_changes=allow to apply the change, or use a new train.run_dir"
+                f"train.resume_changes=allow to {action}, or use a new train.run_dir"
             )
-        self._apply_optim_config()
+        if changed:
+            self._apply_optim_config()
         if self.dist.is_main:
-            print(f"resuming {path} with changed config: {listing}")
+            print(f"resuming from step {self.state.step} of {self.cfg.train.max_steps} ({path})")
+            if changed:
+                print(f"  with the changed config: {listing}")
 
     def _apply_optim_config(self) -> None:
         """Put this config's optimizer settings and schedule into the resumed optimizer (its
@@ -626,6 +676,8 @@ class Trainer:
         return {
             "run_dir": str(self.run_dir),
             "step": self.state.step,
+            "max_steps": self.cfg.train.max_steps,
+            "checkpoint": str(self.checkpoints.last),
             "interrupted": interrupted,
             "signal": self._stop_signal if interrupted else None,
             "num_nonfinite": self.state.num_nonfinite,
@@ -647,6 +699,17 @@ def _config_key(key: str):
         yield
     except (KeyError, TypeError) as err:
         raise ConfigError(f"{key}: {err.args[0] if err.args else err}") from None
+
+
+def check_names(cfg: Config) -> None:
+    """Every registry name and data root the config holds, looked up beside the builders that
+    use them (the schema checks types and ranges only)."""
+    check_optim_names(cfg.optim)
+    for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets)):
+        for i, spec in enumerate(specs):
+            check_dataset_options(f"{key}.{i}", spec.name, spec.options)
+    for spec in cfg.data.train + cfg.eval.sets:
+        resolve_root(cfg.data, spec)
 
 
 def _wrapped(dataset: Any) -> list[Any]:

@@ -1,8 +1,9 @@
 """The demo experiment of ``scripts/train.py``: a run plus baselines that differ only in the loss,
 and a table comparing them on the eval sets (docs/design.md §7, §9).
 
-Its settings live in the config's ``demo:`` section, which the core config keeps opaque and
-:func:`demo_config` validates here, as strictly as the core sections. With ``parallel`` the runs
+It runs only for a config file with a ``demo:`` section: :func:`load_experiment` takes that
+section off the tree and validates it here, as strictly as the core sections, and the core
+config is built from the rest (the training core knows no demo). With ``parallel`` the runs
 train side by side, one process each (``train.num_threads`` threads per process), so the
 2-core default demo trains both models in the time of one. The demo writes
 ``<run_dir>/demo_results.json`` and checks its optional targets as PASS/FAIL lines.
@@ -13,14 +14,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from pathlib import Path
 from typing import Any
 
-from gp2.config import Config, section_from_dict, with_overrides
+from gp2.config import Config, from_dict, load_tree, section_from_dict, with_overrides
+from gp2.engine.summary import format_summary as format_run_summaries
 from gp2.engine.trainer import Trainer
-from gp2.evaluation.report import write_json
 from gp2.experiments.parallel import spawn_pool
+from gp2.fileio import write_json
 from gp2.structures import Alignment
 
 # (section, metric) columns of the table: scale-only geometry, structure alone (scale and shift
@@ -62,9 +63,20 @@ class DemoConfig:
     """Run label -> the ablation cell whose seed std applies to it (e.g. gp2 -> gp2_r0.2)."""
 
 
-def demo_config(cfg: Config) -> DemoConfig:
-    """``cfg.demo`` validated (an unknown key or a wrong type is a ``ConfigError``)."""
-    return section_from_dict(cfg.demo, DemoConfig, "demo")
+SECTION = "demo"
+
+
+def load_experiment(
+    name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()
+) -> tuple[Config, DemoConfig | None]:
+    """The core config of ``name_or_path`` and, when the file has a ``demo:`` section, that
+    section validated (an unknown key or a wrong type is a ``ConfigError`` naming it)."""
+    tree, origins = load_tree(name_or_path, overrides)
+    section = tree.pop(SECTION, None)
+    cfg = from_dict(tree, origins)
+    if section is None:
+        return cfg, None
+    return cfg, section_from_dict(section, DemoConfig, SECTION)
 
 
 def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
@@ -76,7 +88,6 @@ def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
             f"loss.name={loss_name}",
             "loss.options={}",
             f"train.run_dir={Path(cfg.train.run_dir) / loss_name}",
-            "demo.compare=[]",
         ]
         if demo.parallel:  # one progress bar on the console: the main run's
             overrides.append("train.progress=false")
@@ -84,58 +95,46 @@ def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
     return configs
 
 
-def fit_timed(cfg: Config) -> dict[str, Any]:
-    """``Trainer(cfg).fit()`` plus ``seconds``: wall time including data, training and eval."""
-    start = time.perf_counter()
-    summary = Trainer(cfg).fit()
-    return {**summary, "seconds": time.perf_counter() - start}
+def fit(cfg: Config) -> dict[str, Any]:
+    """``Trainer(cfg).fit()``, in a pool worker or here."""
+    return Trainer(cfg).fit()
 
 
-def run_experiment(cfg: Config) -> dict[str, dict[str, Any]]:
+def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     """Train the main run and every baseline; returns ``{run label: fit summary}`` and writes
-    ``<run_dir>/demo_results.json`` when the runs were evaluated."""
-    demo = demo_config(cfg)
+    ``<run_dir>/demo_results.json`` when the runs were evaluated (and not all of them had
+    finished before: a finished run re-run changes nothing)."""
     configs = run_configs(cfg, demo)
     if demo.parallel and len(configs) > 1:
         with spawn_pool(len(configs)) as pool:
-            futures = {label: pool.submit(fit_timed, c) for label, c in configs.items()}
+            futures = {label: pool.submit(fit, c) for label, c in configs.items()}
             results = {label: future.result() for label, future in futures.items()}
     else:
         results = {}
         for label, run_cfg in configs.items():
-            results[label] = fit_timed(run_cfg)
+            results[label] = fit(run_cfg)
             if results[label]["interrupted"]:
                 break
+    rerun = all(r.get("finished_before") for r in results.values())
     # The demo's schema holds depth metrics; other tasks' summaries print as they are.
-    if cfg.task.name == "depth" and all(r["metrics"] for r in results.values()):
+    if cfg.task.name == "depth" and all(r["metrics"] for r in results.values()) and not rerun:
         write_json(Path(cfg.train.run_dir) / "demo_results.json", demo_results(results))
     return results
 
 
-def format_summary(results: dict[str, dict[str, Any]], cfg: Config) -> str:
-    """What ``scripts/train.py`` prints after the runs: the demo table for a depth run,
-    :func:`format_metrics` for any other task (e.g. the PCM's focal and shift errors)."""
+def format_summary(results: dict[str, dict[str, Any]], cfg: Config, demo: DemoConfig) -> str:
+    """What ``scripts/train.py`` prints after the demo's runs: the comparison table for a depth
+    run, the training summary of any other task (e.g. the PCM's focal and shift errors)."""
     if cfg.task.name == "depth":
-        return format_results(results, demo_config(cfg))
-    return format_metrics(results)
-
-
-def format_metrics(results: dict[str, dict[str, Any]]) -> str:
-    """One line per run, eval set and metric section: ``metric value`` pairs, as validated."""
-    lines = []
-    for label, summary in results.items():
-        for set_name, result in summary["metrics"].items():
-            for section, values in result.items():
-                if isinstance(values, dict):
-                    cells = "".join(f"  {m} {float(v):.4f}" for m, v in values.items())
-                    lines.append(
-                        f"{label:<12}{set_name:<17}{summary['step']:>6}  {section:<16}{cells}"
-                    )
-    return "\n".join(lines)
+        return format_results(results, demo)
+    return format_run_summaries(results)
 
 
 def _value(result: dict[str, Any], section: str, metric: str) -> float:
-    value = result.get(section, {}).get(metric)
+    return _float(result.get(section, {}).get(metric))
+
+
+def _float(value: Any) -> float:
     return float("nan") if value is None else float(value)
 
 
@@ -146,7 +145,7 @@ def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, floa
     for label, summary in results.items():
         first = next(iter(summary["metrics"].values()))
         out[label] = {key: _value(first, *column) for key, column in RESULT_KEYS.items()}
-        out[label]["seconds"] = float(summary.get("seconds", float("nan")))
+        out[label]["seconds"] = _float(summary.get("seconds"))
     return out
 
 
@@ -166,7 +165,7 @@ def format_results(results: dict[str, dict[str, Any]], demo: DemoConfig | None =
         f"{'run':<12}{'eval set':<17}{'steps':>6}{'min':>6}" + "".join(f"{t:>19}" for t in titles)
     )
     for label, summary in results.items():
-        minutes = summary.get("seconds", float("nan")) / 60
+        minutes = _float(summary.get("seconds")) / 60
         for set_name, result in summary["metrics"].items():
             cells = "".join(f"{_value(result, *column):>19.4f}" for column in COLUMNS)
             lines.append(f"{label:<12}{set_name:<17}{summary['step']:>6}{minutes:>6.1f}" + cells)
