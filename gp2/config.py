@@ -314,14 +314,23 @@ def save_config(cfg: Config, path: str | Path, notes: list[str] | tuple[str, ...
     write_text_atomic(Path(path), header + yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
+def dataset_entries(cfg: Config) -> list[tuple[str, DatasetSpec]]:
+    """``(key, spec)`` of every dataset the config names: ``data.train.I``, ``eval.sets.I``."""
+    return [
+        (f"{key}.{i}", spec)
+        for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets))
+        for i, spec in enumerate(specs)
+    ]
+
+
 def with_resolved_roots(cfg: Config) -> Config:
     """``cfg`` with the folder of every dataset it names written into ``data.roots`` (found by
     :func:`resolve_root`), so that a saved config names the data it ran on, whatever
     environment variable pointed there."""
     roots = dict(cfg.data.roots)
-    for spec in cfg.data.train + cfg.eval.sets:
+    for key, spec in dataset_entries(cfg):
         if spec.root is None:
-            roots[spec.name] = resolve_root(cfg.data, spec.name)
+            roots[spec.name] = resolve_root(cfg.data, spec, key)
     data = dataclasses.replace(cfg.data, roots=roots)
     return dataclasses.replace(cfg, data=data)
 
@@ -336,35 +345,42 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), yaml.safe_load(raw) if raw.strip() else None
 
 
-def resolve_root(cfg: DataConfig, dataset: str | DatasetSpec) -> str | None:
+def resolve_root(
+    cfg: DataConfig, dataset: str | DatasetSpec, key: str = "data.train"
+) -> str | None:
     """The folder of ``dataset``: the spec's own ``root``, then ``data.roots``, then
     ``$GP2_DATA_ROOT/<dataset>``. A dataset mapped to null in ``data.roots`` needs no folder
-    (procedural data)."""
-    if isinstance(dataset, DatasetSpec):
-        if dataset.root is not None:
-            return _existing_root(dataset.name, dataset.root)
-        dataset = dataset.name
-    if dataset in cfg.roots:
-        root = cfg.roots[dataset]
+    (procedural data). ``key`` (``data.train.0``, ``eval.sets.1``) names the entry in errors."""
+    spec = dataset if isinstance(dataset, DatasetSpec) else DatasetSpec(name=dataset)
+    if spec.root is not None:
+        return _existing_root(spec, spec.root, key)
+    if spec.name in cfg.roots:
+        root = cfg.roots[spec.name]
     elif os.environ.get(DATA_ROOT_ENV):
-        root = str(Path(os.environ[DATA_ROOT_ENV]) / dataset)
+        root = str(Path(os.environ[DATA_ROOT_ENV]) / spec.name)
     else:
         raise ConfigError(
-            f"dataset {dataset!r} has no root: set data.roots.{dataset}=DIR or {DATA_ROOT_ENV} "
-            f"(root = ${DATA_ROOT_ENV}/{dataset}), then prepare it with "
-            f"`python scripts/make_manifest.py {dataset} --root DIR --split train`"
+            f"{key} ({spec.name}) has no root: set data.roots.{spec.name}=DIR or "
+            f"{DATA_ROOT_ENV} (root = ${DATA_ROOT_ENV}/{spec.name}), then list it with "
+            f"`python scripts/make_manifest.py {spec.name} --root DIR --split {spec.split}`"
+            f"{_eval_hint(key)}"
         )
-    return root if root is None else _existing_root(dataset, root)
+    return root if root is None else _existing_root(spec, root, key)
 
 
-def _existing_root(dataset: str, root: str) -> str:
+def _existing_root(spec: DatasetSpec, root: str, key: str) -> str:
     if not Path(root).is_dir():
         raise ConfigError(
-            f"dataset {dataset!r}: root {root} does not exist; download and extract it there "
-            f"(or set data.roots.{dataset}=DIR), then run "
-            f"`python scripts/make_manifest.py {dataset} --root {root} --split train`"
+            f"{key} ({spec.name}): root {root} is not a folder; download and extract the "
+            f"dataset there (or set data.roots.{spec.name}=DIR), then run `python "
+            f"scripts/make_manifest.py {spec.name} --root {root} --split {spec.split}`"
+            f"{_eval_hint(key)}"
         )
     return root
+
+
+def _eval_hint(key: str) -> str:
+    return "; or train without validation: eval.sets=[]" if key.startswith("eval.") else ""
 
 
 # --- internals -------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ import yaml
 
 from gp2.config import (
     CONFIG_DIR,
+    DatasetSpec,
     find_config,
     from_dict,
     load_config,
@@ -186,8 +187,26 @@ def test_roots_from_config_or_environment(tree_dir, tmp_path, monkeypatch):
     (tmp_path / "data" / "megadepth").mkdir(parents=True)
     monkeypatch.setenv("GP2_DATA_ROOT", str(tmp_path / "data"))
     assert resolve_root(cfg.data, "megadepth") == str(tmp_path / "data" / "megadepth")
-    with pytest.raises(ConfigError, match="redweb.*does not exist"):
+    with pytest.raises(ConfigError, match="redweb.*is not a folder"):
         resolve_root(cfg.data, "redweb")
+
+
+def test_a_missing_eval_root_names_the_entry_its_split_and_how_to_validate_without_it(
+    tree_dir, monkeypatch
+):
+    monkeypatch.delenv("GP2_DATA_ROOT", raising=False)
+    cfg = load_config(tree_dir / "child.yaml", ["eval.sets=[{name: nyu, split: test}]"])
+    with pytest.raises(ConfigError) as err:
+        resolve_root(cfg.data, cfg.eval.sets[0], "eval.sets.0")
+    message = str(err.value)
+    assert message.startswith("eval.sets.0 (nyu) has no root")
+    assert "make_manifest.py nyu --root DIR --split test" in message
+    assert message.endswith("eval.sets=[]") and "--split train" not in message
+    with pytest.raises(ConfigError, match="validation: eval.sets=") as err:
+        resolve_root(
+            cfg.data, DatasetSpec(name="nyu", split="test", root="/no/such"), "eval.sets.0"
+        )
+    assert "root /no/such is not a folder" in str(err.value)
 
 
 @pytest.mark.parametrize("path", ALL_CONFIGS, ids=lambda p: p.stem)

@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 
 from gp2.config import (
     Config,
+    dataset_entries,
     from_dict,
     resolve_root,
     save_config,
@@ -705,11 +706,10 @@ def check_names(cfg: Config) -> None:
     """Every registry name and data root the config holds, looked up beside the builders that
     use them (the schema checks types and ranges only)."""
     check_optim_names(cfg.optim)
-    for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets)):
-        for i, spec in enumerate(specs):
-            check_dataset_options(f"{key}.{i}", spec.name, spec.options)
-    for spec in cfg.data.train + cfg.eval.sets:
-        resolve_root(cfg.data, spec)
+    for key, spec in dataset_entries(cfg):
+        check_dataset_options(key, spec.name, spec.options)
+    for key, spec in dataset_entries(cfg):
+        resolve_root(cfg.data, spec, key)
 
 
 def _wrapped(dataset: Any) -> list[Any]:
