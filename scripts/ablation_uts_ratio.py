@@ -18,79 +18,8 @@ whose ``result.json`` exists is not retrained; an interrupted one resumes from i
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-from pathlib import Path
-
-from gp2.experiments.ablation import (
-    FULL,
-    QUICK,
-    Budget,
-    dataset_data,
-    run_ablation,
-    synthetic_data,
-)
-
-
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("runs/ablation_uts_ratio"))
-    parser.add_argument("--quick", action="store_true", help="the < 10 min budget")
-    parser.add_argument("--ratios", type=float, nargs="+", help="UTS ratios (default: budget's)")
-    parser.add_argument("--steps", type=int, help="training steps per run")
-    parser.add_argument("--num-train", type=int, help="training scenes")
-    parser.add_argument("--num-test", type=int, help="test scenes per kind (indoor, outdoor)")
-    parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"))
-    parser.add_argument("--batch-size", type=int)
-    parser.add_argument("--preset", help="scene diversity preset (default, hard)")
-    parser.add_argument("--model", default="unet_small")
-    parser.add_argument("--seeds", help="training seeds per cell, comma-separated (0,1,2)")
-    parser.add_argument("--workers", type=int, help="runs trained at once (one process each)")
-    parser.add_argument("--no-domain-shift", action="store_true")
-    parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
-    parser.add_argument("--rescore", action="store_true", help="re-score finished runs")
-    parser.add_argument("--train-dataset", default="synthetic")
-    parser.add_argument("--train-root", help="root of --train-dataset (not for synthetic)")
-    parser.add_argument("--test-dataset", help="evaluation dataset (default: synthetic test)")
-    parser.add_argument("--test-root")
-    parser.add_argument("overrides", nargs="*", help="config overrides for every run")
-    return parser.parse_args(argv)
-
-
-def budget_from_args(args: argparse.Namespace) -> Budget:
-    budget = QUICK if args.quick else FULL
-    changes = {
-        "ratios": tuple(args.ratios) if args.ratios else None,
-        "steps": args.steps,
-        "num_train": args.num_train,
-        "num_test": args.num_test,
-        "size": tuple(args.size) if args.size else None,
-        "batch_size": args.batch_size,
-        "preset": args.preset,
-        "seeds": tuple(int(v) for v in args.seeds.split(",")) if args.seeds else None,
-        "workers": args.workers,
-    }
-    budget = dataclasses.replace(budget, **{k: v for k, v in changes.items() if v is not None})
-    if args.no_domain_shift or args.train_dataset != "synthetic":
-        budget = dataclasses.replace(budget, domain_shift=False)
-    return budget
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    budget = budget_from_args(args)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.train_dataset == "synthetic":
-        data = synthetic_data(budget)
-    else:
-        data = dataset_data(args.train_dataset, args.train_root, args.test_dataset, args.test_root)
-    report = run_ablation(
-        args.out, budget, data, args.model, pictures=args.pictures,
-        overrides=args.overrides, rescore=args.rescore,
-    )  # fmt: skip
-    print(report)
-    return 0
-
+from gp2.cli import run
+from gp2.experiments.ablation_cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))

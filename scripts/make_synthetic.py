@@ -12,13 +12,14 @@ import argparse
 import json
 from pathlib import Path
 
+from gp2.cli import run
 from gp2.data.synthetic import KINDS, make_synthetic
-
-__all__ = ["main", "make_synthetic"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
     parser.add_argument("--num", type=int, required=True, help="number of scenes")
     parser.add_argument("--size", type=int, nargs=2, default=(128, 128), metavar=("H", "W"))
@@ -40,4 +41,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))

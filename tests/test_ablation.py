@@ -1,7 +1,5 @@
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -17,23 +15,10 @@ from gp2.engine.runlock import RunLock
 from gp2.errors import TrainingError
 from gp2.evaluation.planarity import planarity_error, plane_fits
 from gp2.evaluation.plot import line_plot
-from gp2.experiments import ablation
+from gp2.experiments import ablation, ablation_cli
 from gp2.structures import Alignment
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
-
-def _load_script():
-    """The command line, loaded as a module (scripts/ is not a package)."""
-    if "ablation_uts_ratio" in sys.modules:
-        return sys.modules["ablation_uts_ratio"]
-    spec = importlib.util.spec_from_file_location(
-        "ablation_uts_ratio", SCRIPTS / "ablation_uts_ratio.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["ablation_uts_ratio"] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
 
 
 def _scene():
@@ -127,7 +112,6 @@ def test_seed_stats_are_mean_and_sample_std_of_the_finite_values():
 
 
 def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
-    module = _load_script()
     out = tmp_path / "ablation"
     argv = [
         "--out", str(out), "--ratios", "0.5", "1.0", "--steps", "2", "--num-train", "8",
@@ -138,10 +122,10 @@ def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
     # the end, after the others finished; the re-run trains only that one.
     failure = pytest.raises(TrainingError, match=r"1 of 10 runs failed.*gp2_r1 seed 0")
     with RunLock(out / "gp2_r1" / "seed0"), failure:
-        module.main(argv)
+        ablation_cli.main(argv)
     assert not (out / "results.json").exists()
     kept = (out / "gp2_r0.5" / "seed0" / "result.json").stat().st_mtime_ns
-    assert module.main(argv) == 0
+    assert ablation_cli.main(argv) == 0
     assert (out / "gp2_r0.5" / "seed0" / "result.json").stat().st_mtime_ns == kept
     report = json.loads((out / "results.json").read_text())
     assert set(report["cells"]) == {
@@ -163,7 +147,7 @@ def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
     assert (out / "pointclouds" / "scene0_ground_truth.ply").is_file()
     # A second invocation reuses every finished run instead of retraining.
     before = (out / "gp2_r0.5" / "seed1" / "result.json").stat().st_mtime_ns
-    assert module.main(argv) == 0
+    assert ablation_cli.main(argv) == 0
     assert (out / "gp2_r0.5" / "seed1" / "result.json").stat().st_mtime_ns == before
 
 
@@ -178,7 +162,6 @@ def test_line_plot_writes_a_png(tmp_path, log_x):
 
 
 def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
-    module = _load_script()
     write_nyu_raw(tmp_path / "nyu_raw", num=4)
     write_fixture("nyu", tmp_path / "nyu", num=2)
     out = tmp_path / "ablation"
@@ -188,7 +171,7 @@ def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
         "--train-root", str(tmp_path / "nyu_raw"), "--test-dataset", "nyu",
         "--test-root", str(tmp_path / "nyu"), "--seeds", "0", "train.batch_size=2",
     ]  # fmt: skip
-    assert module.main(argv) == 0
+    assert ablation_cli.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
     assert report["primary_test_set"] == "all"
     nyu = report["cells"]["gp2_r0.5"]["metrics"]["nyu"]

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import runpy
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -151,8 +152,16 @@ def _make_synthetic():
     return make_synthetic
 
 
-def test_the_script_is_a_thin_cli_over_the_library():
-    assert runpy.run_path(str(SCRIPTS / "make_synthetic.py"))["make_synthetic"] is make_synthetic
+def test_the_script_writes_what_the_library_writes(tmp_path):
+    command = [sys.executable, str(SCRIPTS / "make_synthetic.py"), "--out", str(tmp_path / "cli"),
+               "--num", "2", "--size", "16", "24", "--seed", "3", "--kinds", "indoor"]  # fmt: skip
+    subprocess.run(command, check=True, capture_output=True, timeout=120)
+    make_synthetic(tmp_path / "lib", 2, (16, 24), 3, ("indoor",))
+    written = sorted(p.relative_to(tmp_path / "lib") for p in (tmp_path / "lib").rglob("*"))
+    assert written == sorted(p.relative_to(tmp_path / "cli") for p in (tmp_path / "cli").rglob("*"))
+    for name in written:
+        if (tmp_path / "lib" / name).is_file():
+            assert (tmp_path / "lib" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes()
 
 
 def _assert_same_sample(a: dict, b: dict) -> None:
