@@ -289,3 +289,59 @@ def whdr(errors: list[float]) -> float | None:
     """The weighted human disagreement rate of DIW (one pair per image, unit weights): the mean
     of the per-pair errors over every pair, ``None`` over none."""
     return sum(errors) / len(errors) if errors else None
+
+
+def scale_fit_errors(
+    disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``(E_s, E_st)`` per image, ``[B]`` each: the relative disparity error left after the best
+    scale, and after the best scale and shift (docs/design.md §6, "shift cost").
+
+        ``E_s  = min_s    RMS(s * D / D* - 1)``
+        ``E_st = min_s,t  RMS((s * D + t) / D* - 1)``
+
+    over ``mask`` (finite, ``D* > 0``), in closed form (two small least-squares problems in
+    float64, solved through their residuals so that a perfect fit gives 0 to rounding). Both are
+    invariant to the scale of either map. ``E_st <= E_s`` always; where a shift cannot be told
+    from a scale (a constant ``D*``), ``E_st = E_s``. NaN with fewer than 3 valid pixels.
+    """
+    check_map_and_mask(disparity_pred, mask, "disparity_pred")
+    check_map_and_mask(disparity_gt, mask, "disparity_gt")
+    pred, gt = disparity_pred.double().flatten(1), disparity_gt.double().flatten(1)
+    valid = mask.flatten(1) & pred.isfinite() & gt.isfinite() & (gt > 0)
+    count = valid.sum(1).double()
+    ratio = torch.where(valid, pred / torch.where(valid, gt, 1.0), 0.0)
+    inverse = torch.where(valid, 1.0 / torch.where(valid, gt, 1.0), 0.0)
+    # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
+    ratio = ratio / _rms(ratio, count)[:, None]
+    inverse = inverse / _rms(inverse, count)[:, None]
+    a_rr, a_ru, a_uu = (ratio * ratio).sum(1), (ratio * inverse).sum(1), (inverse * inverse).sum(1)
+    b_r, b_u = ratio.sum(1), inverse.sum(1)
+    scale = b_r / a_rr.clamp_min(1e-300)
+    e_s = _rms(torch.where(valid, scale[:, None] * ratio - 1.0, 0.0), count)
+    det = a_rr * a_uu - a_ru**2
+    identifiable = det > 1e-9 * a_rr * a_uu  # else the shift column is the scale column
+    safe = torch.where(identifiable, det, 1.0)
+    s = (a_uu * b_r - a_ru * b_u) / safe
+    t = (a_rr * b_u - a_ru * b_r) / safe
+    residual = s[:, None] * ratio + t[:, None] * inverse - 1.0
+    e_st = torch.where(identifiable, _rms(torch.where(valid, residual, 0.0), count), e_s)
+    e_st = torch.minimum(e_st, e_s)  # the two-parameter fit is never worse, to rounding
+    nan = torch.full_like(e_s, math.nan)
+    enough = count >= 3
+    return torch.where(enough, e_s, nan), torch.where(enough, e_st, nan)
+
+
+def shift_cost(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
+    """What the unknown disparity shift costs a prediction, ``E_s - E_st >= 0`` per image,
+    ``[B]`` (:func:`scale_fit_errors`): the part of its scale-only relative disparity error that
+    a shift would remove. 0 for a geometry-preserving prediction (``D = k * D*``) and wherever a
+    shift is unidentifiable; grows with an injected shift; invariant to scale. A distortion that
+    no shift explains (e.g. ``D = D*^k``, a compressed depth range) leaves ``E_s`` high but
+    ``E_st`` high too, so it costs little here."""
+    e_s, e_st = scale_fit_errors(disparity_pred, disparity_gt, mask)
+    return (e_s - e_st).clamp_min(0.0)
+
+
+def _rms(values: Tensor, count: Tensor) -> Tensor:
+    return torch.sqrt((values * values).sum(1) / count.clamp_min(1.0))
