@@ -32,6 +32,7 @@ from gp2.data.movies import (  # noqa: F401  (open_video, split_views: this scri
     movie_job,
     open_video,
     prepare_frame,
+    refuse_empty,
     write_outputs,
 )
 from gp2.data.shards import Shard, add_shard_arguments, merge_shards, run_shard, shard_from_args
@@ -100,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     rejected = ", ".join(f"{n} {k[len('rejected: ') :]}" for k, n in summary["rejected"].items())
     print(
         f"{summary['sampled']} frames sampled: {summary['kept']} kept, "
-        f"{summary['sampled'] - summary['kept']} rejected ({rejected or 'none'})\n"
-        f"wrote {summary['manifest']}"
+        f"{summary['sampled'] - summary['kept']} rejected ({rejected or 'none'})"
     )
+    refuse_empty(summary, args.layout, args.squeezed)  # nothing kept: the layout to try
+    print(f"wrote {summary['manifest']}")
     return 0
 
 

@@ -186,16 +186,44 @@ def movie_job(
 def write_outputs(
     videos: list[Path], out: Path, split: str, results: list[ItemResult]
 ) -> dict[str, Any]:
-    """The manifest and ``summary.json`` of the merged results; returns the summary."""
+    """``summary.json`` of the merged results and, when a frame was kept, the manifest (its
+    path in the summary, else None); returns the summary."""
     manifest = out / "data_manifests" / "stereo_movies" / f"{split}.txt"
-    write_manifest(manifest, "stereo_movies", split, StereoMovies.columns, kept_rows(results))
+    rows = kept_rows(results)
+    if rows:
+        write_manifest(manifest, "stereo_movies", split, StereoMovies.columns, rows)
     notes = note_counts(results)
     summary = {
         "videos": [str(v) for v in videos],
         "sampled": len(results),
         "kept": notes.pop("kept", 0),
         "rejected": notes,
-        "manifest": str(manifest),
+        "manifest": str(manifest) if rows else None,
     }
     write_text_atomic(out / split / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+LAYOUT_HALVES = {"sbs": "left | right", "tb": "top / bottom"}
+OTHER_LAYOUT = {"sbs": "tb (top-bottom)", "tb": "sbs (side-by-side)"}
+
+
+def refuse_empty(summary: dict[str, Any], layout: str, squeezed: bool) -> None:
+    """A run that kept no frame is a ``ValueError`` whose one line says why: when every sampled
+    frame failed the stereo filter, the film's views are not where ``layout`` (and ``squeezed``)
+    put them, or it is a 2D film, and the line names the options to try."""
+    if summary["kept"]:
+        return
+    videos = [Path(v).name for v in summary["videos"]]
+    films = ", ".join(videos[:3]) + (f" and {len(videos) - 3} more" if len(videos) > 3 else "")
+    if not summary["sampled"]:
+        raise ValueError(f"{films}: no frame sampled; lower --every-s or --skip")
+    reasons = ", ".join(
+        f"{n} {note.removeprefix('rejected: ')}" for note, n in summary["rejected"].items()
+    )
+    squeeze = "without --squeezed" if squeezed else "--squeezed (half-size views)"
+    raise ValueError(
+        f"{films}: no frame of {summary['sampled']} kept ({reasons}): the views do not match "
+        f"as {LAYOUT_HALVES[layout]}{' squeezed' if squeezed else ''} halves; try --layout "
+        f"{OTHER_LAYOUT[layout]} or {squeeze}, or the film is 2D (no stereo to learn from)"
+    )
