@@ -33,6 +33,10 @@ class SampleReadError(RuntimeError):
         self.path = Path(path)
         self.reason = reason
 
+    def __reduce__(self) -> tuple:
+        # Rebuilt from both fields: a worker process's error reaches its pool's parent whole.
+        return type(self), (self.path, self.reason)
+
 
 class BadSamplesError(ValueError):
     """Samples (or their prediction files) could not be read; names every one of them."""

@@ -265,3 +265,13 @@ def write_pfm(path: str | Path, values: np.ndarray) -> None:
     with open(path, "wb") as f:
         f.write(kind + b"\n" + f"{values.shape[1]} {values.shape[0]}\n".encode() + b"-1\n")
         f.write(np.flipud(values).astype("<f4").tobytes())
+
+
+def read_npy(path: str | Path) -> np.ndarray:
+    """A ``.npy`` array as stored (pickled objects refused); a truncated or foreign file is a
+    ``SampleReadError`` naming it."""
+    path = _require_file(path)
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise SampleReadError(path, f"not a readable .npy array: {err}") from None

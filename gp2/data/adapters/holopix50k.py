@@ -73,7 +73,10 @@ def cached_disparity(
             pass  # a cache truncated by an interrupted run: compute it again
     left_rgb, right_rgb = read_image_rgb(left), read_image_rgb(right)
     if left_rgb.shape != right_rgb.shape:
-        raise SampleReadError(right, f"right view {right_rgb.shape} != left {left_rgb.shape}")
+        raise SampleReadError(
+            right, f"{right_rgb.shape[:2]} but its left view {left.name} is "
+            f"{left_rgb.shape[:2]}; the two views of a rectified pair have one size",
+        )  # fmt: skip
     disparity, valid = disparity_from_stereo(left_rgb, right_rgb, **params)
     disparity, valid = np.asarray(disparity, np.float32), np.asarray(valid, bool)
     valid &= np.isfinite(disparity)
