@@ -1,6 +1,6 @@
 """Folders of one's own data (gp2/data/adapters/_folderbase.py): the three adapters read their
 files exactly, the stereo folder goes through the stereo pass, bad folders fail in one line
-naming the file and the fix."""
+naming the file and the fix, and a config mixing a folder with the MiDaS mix trains."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from gp2.cli import exit_code, one_line
+from gp2.config import load_config
 from gp2.data import build_dataset
 from gp2.data.adapters import holopix50k
 from gp2.data.adapters._folderbase import list_rows, load_declaration
@@ -21,6 +23,7 @@ from gp2.data.adapters.depth_folder import DepthFolder
 from gp2.data.adapters.stereo_folder import StereoFolder
 from gp2.data.io import read_image_rgb, write_png_uint16
 from gp2.data.stereo import bad_pixel_rate, disparity_from_stereo
+from gp2.engine.trainer import Trainer
 from gp2.errors import ConfigError, SampleReadError
 from tests.fixtures import train_datasets as fx
 
@@ -245,3 +248,43 @@ def test_a_read_error_crosses_a_process_boundary_whole():
     error = pickle.loads(pickle.dumps(SampleReadError("/data/a.png", "truncated")))
     assert (error.path, error.reason, str(error)) == (Path("/data/a.png"), "truncated",
                                                        "/data/a.png: truncated")  # fmt: skip
+
+
+class RecordingTrainer(Trainer):
+    """Records which datasets each batch drew from."""
+
+    def train_step(self, batch):
+        self.drawn.extend(batch["dataset"])
+        return super().train_step(batch)
+
+
+def test_the_midas_mix_with_a_depth_folder_trains(tmp_path):
+    roots = {}
+    for name in ("diml_indoor", "redweb", "megadepth", "stereo_movies", "depth_folder"):
+        roots[name] = fx.write_train_fixture(name, tmp_path / name)["root"]
+    overrides = [f"data.roots.{name}={root}" for name, root in roots.items()] + [
+        f"train.run_dir={tmp_path / 'run'}",
+        "train.max_steps=2",
+        "train.batch_size=8",
+        "train.device=cpu",
+        "train.log_every=1",
+        "train.save_every=0",
+        "train.image_every=0",
+        "train.progress=false",
+        "data.num_workers=0",
+        "data.crop_size=[64,64]",
+        "data.transform.resize_shorter=64",
+        "data.train.4.weight=4",  # the folder in every batch, so the test sees it served
+        "model.pretrained=null",  # offline: random encoder weights
+        "eval.sets=[]",
+    ]
+    cfg = load_config("mix_own_folder", overrides)
+    assert [spec.name for spec in cfg.data.train][-1] == "depth_folder"
+    assert cfg.model == load_config("mix_midas_lite0", ["model.pretrained=null"]).model
+    trainer = RecordingTrainer(cfg)
+    trainer.drawn = []
+    summary = trainer.fit()
+    assert summary["step"] == 2 and summary["num_nonfinite"] == 0
+    assert "depth_folder" in trainer.drawn and len(set(trainer.drawn)) >= 2
+    assert (tmp_path / "run" / "last.pt").is_file()
+    assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
