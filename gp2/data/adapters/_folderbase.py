@@ -236,7 +236,10 @@ def _files(root: Path, part: Part) -> dict[str, str]:
     return found
 
 
-def _unmatched(root: Path, names: dict[str, str], found: dict[str, str], main: Part, part: Part):
+def _unmatched(
+    root: Path, names: dict[str, str], found: dict[str, str], main: Part, part: Part
+) -> None:
+    """An image without its ``part`` file, or a ``part`` file without its image, refused."""
     missing = sorted(set(names) - set(found))
     orphans = sorted(set(found) - set(names))
     if missing:
@@ -308,7 +311,9 @@ def read_stored_map(path: Path, kind: str) -> np.ndarray:
     return values
 
 
-def stored_to_target(stored: np.ndarray, path: Path, kind: str, declaration: Declaration):
+def stored_to_target(
+    stored: np.ndarray, path: Path, kind: str, declaration: Declaration
+) -> tuple[np.ndarray, np.ndarray]:
     """``(target float32 [H,W], mask bool [H,W])`` of stored values: depth in metres (stored /
     values per metre); disparity as stored, PNGs divided by their dtype's maximum (any scale
     serves a UTSS loss); ``invalid_value`` masked."""
@@ -350,7 +355,9 @@ def read_intrinsics(path: Path) -> np.ndarray:
 GRID_FIX = "save it on its image's pixel grid (the image's size)"
 
 
-def check_grid(path: Path, shape: tuple[int, ...], image: Path, size: tuple[int, int], fix: str):
+def check_grid(
+    path: Path, shape: tuple[int, ...], image: Path, size: tuple[int, int], fix: str
+) -> None:
     """``shape`` (a map read from ``path``) is the image's ``size``; else one line naming both."""
     if tuple(shape[:2]) != tuple(size):
         raise SampleReadError(
