@@ -76,7 +76,7 @@ def test_input_must_be_multiple_of_32():
 
 def test_channels_last_is_a_layout_switch_only():
     model = build_model("tiny_lrn").eval()
-    assert model.channels_last is False, "the config owns the default; the model starts off"
+    assert model.channels_last is True, "built for inference (test_inference_layout.py)"
     image = torch.rand(2, 3, 64, 64)
     with torch.no_grad():
         model.channels_last = True

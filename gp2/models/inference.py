@@ -164,6 +164,29 @@ def _as_batch(image_rgb: np.ndarray | Tensor) -> tuple[Tensor, bool]:
     return image, batched
 
 
+def inference_layout(model: nn.Module) -> bool:
+    """Whether ``model`` infers fastest on channels_last (NHWC) activations: yes unless one of
+    its modules asks for NCHW with ``fast_layout = "nchw"`` (the LeReS decoder, whose fast path
+    runs Winograd convs, NCHW only). The one rule of both inference paths: :func:`build_model`'s
+    eager default and :func:`optimize_for_inference`'s layout.
+
+    Measured at 384x384, batch 1, 1 CPU thread (docs/results/latency_layout.json): NHWC is
+    1.6-2x faster for Lite0-LRN, B5-LRN and unet_small (depthwise convs, 5x5 max-pools and the
+    U-Net's narrow 3x3 convs) and no faster for LeReS (ResNeXt's grouped convs). GPUs were not
+    measured; the same rule applies there.
+    """
+    return not any(getattr(m, "fast_layout", None) == "nchw" for m in model.modules())
+
+
+def use_inference_layout(model: nn.Module) -> nn.Module:
+    """``model`` with its layout switch (``model.channels_last``, where it has one) set to
+    :func:`inference_layout`; returned for chaining. Only the activations' layout changes:
+    outputs agree with NCHW to float rounding (max abs diff in docs/results/latency.json)."""
+    if hasattr(model, "channels_last"):
+        model.channels_last = inference_layout(model)
+    return model
+
+
 def optimize_for_inference(
     model: nn.Module, channels_last: bool | None = None, frozen_graph: bool | None = None
 ) -> nn.Module:
@@ -174,8 +197,8 @@ def optimize_for_inference(
       a ``BatchNorm2d`` child of the same module (timm EfficientNet/ResNet blocks, gp2
       ``ConvBN``/``ConvBNAct``, the LeReS decoder); timm's ``BatchNormAct2d`` keeps its activation.
     - Layout: ``channels_last`` (NHWC weights and activations) unless ``channels_last=False`` or,
-      by default (``None``), a submodule asks for NCHW with ``fast_layout = "nchw"``, as the LeReS
-      decoder does. Depthwise convs and 5x5 max-pools (Lite0, B5) are ~3x faster in NHWC.
+      by default (``None``), :func:`inference_layout` says NCHW (a submodule asks for it with
+      ``fast_layout = "nchw"``, as the LeReS decoder does).
     - In NCHW, every dense 3x3 stride-1 conv becomes a :class:`WinogradConv2d`: on CPU maps of at
       least ``WINOGRAD_MIN_PIXELS`` (48x48) it runs NNPACK's Winograd kernels, ~2.5x faster than
       oneDNN's direct convolution for LeReS's 256-channel decoder convs at 1 thread. Winograd rounds
@@ -191,7 +214,7 @@ def optimize_for_inference(
     """
     fast = copy.deepcopy(model).eval()
     if channels_last is None:
-        channels_last = not any(getattr(m, "fast_layout", None) == "nchw" for m in fast.modules())
+        channels_last = inference_layout(fast)
     with torch.no_grad():
         _fold_batchnorm(fast)
     if channels_last:

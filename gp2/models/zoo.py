@@ -17,6 +17,7 @@ from typing import Any
 from torch import nn
 
 from gp2.models.backbones import STEM, ConvEncoder, Tap, TimmTaps
+from gp2.models.inference import use_inference_layout
 from gp2.models.lrn import DepthModel, LRNDecoder
 from gp2.models.unet import UNetDecoder, UNetEncoder
 from gp2.registry import MODELS
@@ -71,10 +72,16 @@ def build_model(name: str, pretrained: str | None = None, **kw: Any) -> nn.Modul
         pretrained: path of a local backbone weights file (timm layout, ``.pth``/``.safetensors``),
             or None for random init. Not stored in ``config``: checkpoints carry all weights.
         **kw: preset options; stored in ``config``, so they must be plain Python values.
+
+    The model comes in the layout it infers fastest in
+    (:func:`gp2.models.inference.inference_layout`: channels_last except LeReS), and so does
+    every model :func:`gp2.models.load_model` rebuilds; the trainer sets the training layout
+    (``ModelConfig.channels_last``) itself after building.
     """
     model = MODELS.get(name)(pretrained=pretrained, **kw)
     model.config = {"name": name, **kw}
-    return model
+    # Built for inference unless told otherwise: the trainer sets its own layout afterwards.
+    return use_inference_layout(model)
 
 
 def model_names() -> list[str]:
