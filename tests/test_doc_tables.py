@@ -7,14 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from gp2.experiments.doc_tables import (
-    BLOCK,
-    TABLES,
-    fill_tables,
-    fmt_stats,
-    load_results,
-    markdown_table,
-)
+from gp2.evaluation import report
+from gp2.experiments.doc_tables import BLOCK, fill_tables
+from gp2.tables import TABLES, fmt_loadavg, fmt_stats, load_results, markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
@@ -53,5 +48,14 @@ def test_helpers_format_and_refuse_missing_files(tmp_path):
     assert fmt_stats({"mean": 0.12345, "std": 0.01, "n": 3}) == "0.123 ± 0.010"
     assert fmt_stats({"mean": None, "std": None, "n": 0}) == "–"
     assert markdown_table(["a", "b"], [["1", "2"]]) == "| a | b |\n|---|---|\n| 1 | 2 |\n"
+    assert fmt_loadavg([0.5, 1.25, 2.0]) == "0.5/1.25/2.0" and fmt_loadavg(None) == "–"
     with pytest.raises(FileNotFoundError, match="nothing.json"):
         load_results(tmp_path, "nothing.json")
+
+
+def test_the_evaluation_results_table_is_written_by_the_one_markdown_table():
+    results = {"gp2": {"nyu": {"uts": {"delta1_err": 0.1}}}, "other": {}}
+    table = report.results_table(results, alignment="uts")
+    assert table == markdown_table(["method", "nyu δ>1.25", "rank"],
+                                   [["gp2", "0.100", "1.00"], ["other", "–", "–"]])  # fmt: skip
+    assert report.markdown_table is report.results_table  # the old name, for its callers

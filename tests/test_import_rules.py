@@ -1,9 +1,11 @@
 """The layering of gp2 (docs/design.md §8), read from the source with ``ast``, never imported.
 
 - The library never imports ``scripts/``: scripts are thin command lines over the library.
-- The core (losses, models, data, geometry, evaluation, structures, fileio, registry) never
-  imports the training engine or the experiment runners, so a researcher can take a loss or an
-  adapter without the trainer.
+- The core (losses, models, data, geometry, evaluation, structures, fileio, registry, tables)
+  never imports the training engine, the experiment runners or the benchmarks, so a researcher
+  can take a loss or an adapter without the trainer.
+- The benchmarks (``gp2.bench``) sit above the core and the engine and import no experiment
+  (the docs' table filler in ``gp2.experiments.doc_tables`` imports them, not the reverse).
 
 Every ``import`` statement counts, at module top or inside a function.
 """
@@ -17,8 +19,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "gp2"
 CORE = ("gp2.losses", "gp2.models", "gp2.data", "gp2.geometry", "gp2.evaluation",
-        "gp2.structures", "gp2.fileio", "gp2.registry")  # fmt: skip
-UPPER = ("gp2.engine", "gp2.experiments")
+        "gp2.structures", "gp2.fileio", "gp2.registry", "gp2.tables")  # fmt: skip
+UPPER = ("gp2.engine", "gp2.experiments", "gp2.bench")
 # Violations other branches are removing; each must still fail here (strict xfail).
 KNOWN_VIOLATIONS: dict[str, str] = {}
 
@@ -88,3 +90,11 @@ def test_no_library_module_imports_scripts(path):
 def test_core_modules_do_not_import_the_engine_or_the_experiments(path):
     bad = sorted(m for m in imports_of(path) if within(m, UPPER))
     assert not bad, f"{module_name(path)} (core) imports {bad}"
+
+
+@pytest.mark.parametrize(
+    "path", [_case(p) for p in MODULES if within(module_name(p), ("gp2.bench",))]
+)
+def test_the_benchmarks_do_not_import_the_experiments(path):
+    bad = sorted(m for m in imports_of(path) if within(m, ("gp2.experiments",)))
+    assert not bad, f"{module_name(path)} (a benchmark) imports {bad}"

@@ -15,6 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from gp2 import tables
 from gp2.evaluation.protocols import PROTOCOLS
 from gp2.fileio import write_bytes_atomic, write_text_atomic
 
@@ -78,10 +79,10 @@ def _dataset_order(names: set[str]) -> list[str]:
     return [d for d in PAPER_DATASETS if d in names] + sorted(names - set(PAPER_DATASETS))
 
 
-def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
+def results_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
     """One row per method (``results``: method -> summary.json content), the paper's columns
     (TUM δ, NYU δ, Sintel rel, DIW WHDR, ETH3D rel, iBims rel, then others) and the average
-    rank."""
+    rank, as a markdown table (:func:`gp2.tables.markdown_table`)."""
     datasets = _dataset_order({d for summary in results.values() for d in summary})
     values = [
         [headline_value(s[d], d, alignment) if d in s else None for d in datasets]
@@ -89,11 +90,16 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "d
     ]
     ranks = average_ranks(values)
     header = ["method"] + [_column_title(d, results) for d in datasets] + ["rank"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, row, rank in zip(results, values, ranks):
-        cells = [_fmt(v) for v in row] + ([f"{rank:.2f}"] if rank is not None else ["–"])
-        lines.append("| " + " | ".join([name, *cells]) + " |")
-    return "\n".join(lines) + "\n"
+    rows = [
+        [name, *(_fmt(v) for v in row), f"{rank:.2f}" if rank is not None else "–"]
+        for name, row, rank in zip(results, values, ranks)
+    ]
+    return tables.markdown_table(header, rows)
+
+
+# The name results_table had while a second markdown_table lived in the doc tables; its callers
+# (scripts/eval.py, scripts/compare.py) move to results_table.
+markdown_table = results_table
 
 
 def _column_title(dataset: str, results: Mapping[str, Mapping[str, Any]]) -> str:
