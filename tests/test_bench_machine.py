@@ -13,7 +13,8 @@ import torch
 from gp2.bench.machine import CPU_FLAGS, cpuinfo, header, machine, read_machine
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
-BENCHMARK_FILES = ["latency.json", "leres_fast_options.json", "loader.json",
+BENCHMARK_FILES = ["latency.json", "latency_baseline.json", "latency_layout.json",
+                   "latency_layout_leres.json", "leres_fast_options.json", "loader.json",
                    "preprocess_scaling.json", "preprocess_scaling_idle.json",
                    "preprocess_scaling_long.json", "preprocess_scaling_repeat.json"]  # fmt: skip
 

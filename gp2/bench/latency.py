@@ -405,3 +405,9 @@ def modes_table(file_name: str) -> Any:
         return run_line(data) + markdown_table(header, rows)
 
     return render
+
+
+# The layout measurements behind gp2.models.inference.inference_layout: the LRN presets and the
+# U-Net (default NHWC, eager NCHW, fast), and LeReS in both layouts.
+TABLES.register("latency_layout")(modes_table("latency_layout.json"))
+TABLES.register("latency_layout_leres")(modes_table("latency_layout_leres.json"))

@@ -170,10 +170,11 @@ def inference_layout(model: nn.Module) -> bool:
     runs Winograd convs, NCHW only). The one rule of both inference paths: :func:`build_model`'s
     eager default and :func:`optimize_for_inference`'s layout.
 
-    Measured at 384x384, batch 1, 1 CPU thread (docs/results/latency_layout.json): NHWC is
-    1.6-2x faster for Lite0-LRN, B5-LRN and unet_small (depthwise convs, 5x5 max-pools and the
-    U-Net's narrow 3x3 convs) and no faster for LeReS (ResNeXt's grouped convs). GPUs were not
-    measured; the same rule applies there.
+    Measured on the eager module at 384x384, batch 1, 1 CPU thread
+    (docs/results/latency_layout.json, latency_layout_leres.json): NHWC is 1.3-2.1x faster for
+    Lite0-LRN, B5-LRN and unet_small (depthwise convs, 5x5 max-pools, the U-Net's narrow 3x3
+    convs) and no faster for LeReS (0.99x: ResNeXt's grouped convs). GPUs were not measured;
+    the same rule applies there.
     """
     return not any(getattr(m, "fast_layout", None) == "nchw" for m in model.modules())
 
