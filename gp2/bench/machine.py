@@ -101,9 +101,3 @@ def header(script: str, argv: Sequence[str], device: str | torch.device = "cpu")
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": shlex.join(["python", f"scripts/{script}", *argv]),
     }
-
-
-def machine_line(record: Mapping[str, Any]) -> str:
-    """``<cpu> (<n> cores, <threads> thread(s)), torch <version>`` for a printout."""
-    threads = f", {record['threads']} thread(s)" if "threads" in record else ""
-    return f"{record['cpu']} ({record['cpu_count']} cores{threads}), torch {record['torch']}"
