@@ -51,7 +51,7 @@ def test_delta_threshold_is_strict_and_error_rate():
     gt = torch.ones(1, 1, 1, 4)
     pred = torch.tensor([[[[1.0, 1.24, 1.26, 1 / 1.3]]]])
     mask = torch.ones_like(gt, dtype=torch.bool)
-    assert metrics.delta1_err(pred, gt, mask).item() == pytest.approx(0.5)
+    assert METRICS.get("delta1_err")(pred, gt, mask).item() == pytest.approx(0.5)
 
 
 def test_silog_is_scale_invariant_and_rel_is_not():
@@ -59,8 +59,9 @@ def test_silog_is_scale_invariant_and_rel_is_not():
     gt = torch.rand(2, 1, 5, 6, generator=g) + 0.5
     pred = gt * torch.exp(0.1 * torch.randn(2, 1, 5, 6, generator=g))
     mask = torch.rand(2, 1, 5, 6, generator=g) > 0.2
-    assert torch.allclose(metrics.silog(3 * pred, gt, mask), metrics.silog(pred, gt, mask))
-    assert not torch.allclose(metrics.abs_rel(3 * pred, gt, mask), metrics.abs_rel(pred, gt, mask))
+    silog, rel = METRICS.get("silog"), METRICS.get("rel")
+    assert torch.allclose(silog(3 * pred, gt, mask), silog(pred, gt, mask))
+    assert not torch.allclose(rel(3 * pred, gt, mask), rel(pred, gt, mask))
 
 
 def test_point_metrics_known_values():
@@ -92,8 +93,10 @@ def test_shared_terms_path_equals_each_registered_metric_and_a_numpy_reference()
     pred = gt * torch.exp(0.3 * torch.randn(2, 1, 6, 7, generator=g))
     mask = torch.rand(2, 1, 6, 7, generator=g) > 0.3
     together = metrics.depth_metrics(pred, gt, mask)
-    for name in metrics.DEPTH_METRICS:
-        assert torch.allclose(together[name], METRICS.get(name)(pred, gt, mask)), name
+    for name in metrics.DEPTH_METRICS:  # one formula per metric, so equal to the last bit
+        registered = METRICS.get(name)
+        assert torch.equal(together[name], registered(pred, gt, mask)), name
+        assert registered.__name__ == name and "per image" in registered.__doc__, name
     for b in range(2):
         d, t = pred[b][mask[b]].double().numpy(), gt[b][mask[b]].double().numpy()
         ratio = np.maximum(d / t, t / d)

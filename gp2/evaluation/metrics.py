@@ -17,6 +17,7 @@ alignment), so it is not in the ``METRICS`` registry of depth metrics.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -112,77 +113,41 @@ def _delta(threshold: float):
     return formula
 
 
-_FORMULAS = {
-    "rel": _rel,
-    "sq_rel": _sq_rel,
-    "rmse": _rmse,
-    "rmse_log": _rmse_log,
-    "log10": _log10,
-    "silog": _silog,
-    "delta1_err": _delta(1.25),
-    "delta2_err": _delta(1.25**2),
-    "delta3_err": _delta(1.25**3),
+# name -> (the formula over the shared terms, the docstring of the registered metric).
+_FORMULAS: dict[str, tuple[Callable[[DepthTerms], Tensor], str]] = {
+    "rel": (_rel, "AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."),
+    "sq_rel": (_sq_rel, "SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."),
+    "rmse": (_rmse, "RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."),
+    "rmse_log": (
+        _rmse_log,
+        "RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``.",
+    ),
+    "log10": (_log10, "Mean ``|log10 d - log10 d*|`` per image, ``[B]``."),
+    "silog": (
+        _silog,
+        "Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` "
+        "the natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``.",
+    ),
+    "delta1_err": (
+        _delta(1.25),
+        "delta < 1.25 as an error rate: share of pixels with ratio > 1.25 per image, ``[B]``.",
+    ),
+    "delta2_err": (_delta(1.25**2), "Share of pixels with ratio > 1.25^2 per image, ``[B]``."),
+    "delta3_err": (_delta(1.25**3), "Share of pixels with ratio > 1.25^3 per image, ``[B]``."),
 }
 
 
-@METRICS.register("rel")
-def abs_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."""
-    return _rel(depth_terms(depth_pred, depth_gt, mask))
+def _registered_metric(name: str, formula: Callable[[DepthTerms], Tensor], doc: str):
+    def metric(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+        return formula(depth_terms(depth_pred, depth_gt, mask))
+
+    metric.__name__ = metric.__qualname__ = name
+    metric.__doc__ = doc
+    return metric
 
 
-@METRICS.register("sq_rel")
-def sq_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."""
-    return _sq_rel(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("rmse")
-def rmse(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."""
-    return _rmse(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("rmse_log")
-def rmse_log(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``."""
-    return _rmse_log(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("log10")
-def log10(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Mean ``|log10 d - log10 d*|`` per image, ``[B]``."""
-    return _log10(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("silog")
-def silog(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` the
-    natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``."""
-    return _silog(depth_terms(depth_pred, depth_gt, mask))
-
-
-def delta_error(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, threshold: float) -> Tensor:
-    """Share of valid pixels with ``max(d/d*, d*/d) > threshold`` per image, ``[B]``."""
-    return _delta(threshold)(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("delta1_err")
-def delta1_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """delta < 1.25 reported as an error rate: share of pixels with ratio > 1.25, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25)
-
-
-@METRICS.register("delta2_err")
-def delta2_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Share of valid pixels with ratio > 1.25^2, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25**2)
-
-
-@METRICS.register("delta3_err")
-def delta3_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Share of valid pixels with ratio > 1.25^3, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25**3)
+for _name, (_formula, _doc) in _FORMULAS.items():
+    METRICS.register(_name)(_registered_metric(_name, _formula, _doc))
 
 
 def _point_distance(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -245,16 +210,11 @@ def depth_metrics(
     :func:`depth_terms`; any other name is looked up in ``METRICS``."""
     terms = depth_terms(depth_pred, depth_gt, mask)
     return {
-        name: _FORMULAS[name](terms)
+        name: _FORMULAS[name][0](terms)
         if name in _FORMULAS
         else METRICS.get(name)(depth_pred, depth_gt, mask)
         for name in names
     }
-
-
-def counts_toward_mean(mask: Tensor) -> Tensor:
-    """Per image ``[B]`` bool: does the image have enough valid pixels to be averaged?"""
-    return num_valid(mask) > MIN_VALID_PIXELS
 
 
 def mean_over_images(values: list[float], num_valid_pixels: list[int]) -> float | None:
