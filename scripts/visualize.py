@@ -29,8 +29,14 @@ import numpy as np
 import torch
 
 from gp2.data import build_dataset
-from gp2.data.evalsets import open_eval_dataset
-from gp2.evaluation import ALIGNMENTS, PREDICTION_SPACES, RowHook, ScoredSample, get_protocol
+from gp2.evaluation import (
+    ALIGNMENTS,
+    PREDICTION_SPACES,
+    RowHook,
+    ScoredSample,
+    get_protocol,
+    open_eval_dataset,
+)
 from gp2.evaluation.evaluator import evaluate_predictions
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, align_scale, recovery_clouds, scene_pair
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
@@ -182,9 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         draw_pcm_scenes(args)
         return 0
     protocol = get_protocol(args.dataset)
-    dataset, _ = open_eval_dataset(
-        args.dataset, args.root, args.split, allow_partial=True, manifest_dir=args.out / "manifests"
-    )
+    dataset = open_eval_dataset(
+        protocol, args.root, args.split, allow_partial=True, manifest_dir=args.out / "manifests"
+    ).dataset
     if args.predictions is not None:
         predictor, space = file_predictor(args.predictions, args.dataset), args.space
     else:

@@ -1,8 +1,10 @@
-"""scripts/eval.py end to end on fixtures of every evaluation dataset, as distributed."""
+"""scripts/eval.py end to end on fixtures of every evaluation dataset, as distributed: one run of
+the command line as a user types it, the rest through the library it is a thin layer over."""
 
 import csv
-import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -13,23 +15,37 @@ from fixtures.eval_datasets import WRITERS, write_fixture
 
 from gp2.data import build_dataset
 from gp2.errors import BadSamplesError
-from gp2.evaluation import DEPTH_METRICS, evaluate_model
+from gp2.evaluation import (
+    DEPTH_METRICS,
+    EvalRun,
+    PredictionSource,
+    evaluate_model,
+    run_evaluation,
+)
 from gp2.evaluation.pointcloud import read_ply
+from gp2.evaluation.report import markdown_table, read_summary
 from gp2.models import build_model, load_model, save_model
+from gp2.models.io import load_eval_model
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 DATASETS = sorted(WRITERS) + ["synthetic"]  # synthetic: procedural, no root
 SYNTHETIC = {"num": 2, "size": (64, 96)}
 
 
-def _script(name):
-    spec = importlib.util.spec_from_file_location(f"_gp2_script_{name}", SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
+    """``python scripts/<name>.py ARGS`` as a user types it (PYTHONPATH inherited)."""
+    command = [sys.executable, str(SCRIPTS / f"{name}.py"), *map(str, args)]
+    return subprocess.run(command, capture_output=True, text=True, timeout=600)
 
 
-eval_script = _script("eval")
+def evaluate(out, datasets, roots=None, *, checkpoint=None, predictions=None, space=None,
+             short_side=384, **options):  # fmt: skip
+    """What ``scripts/eval.py`` does for these flags, through the library: the summary."""
+    model = None if checkpoint is None else load_eval_model(checkpoint)
+    source = PredictionSource(model, predictions, space, short_side)
+    options.setdefault("allow_partial", True)
+    run = EvalRun(tuple(datasets), Path(out), roots or {}, progress=False, **options)
+    return run_evaluation(run, source)
 
 
 def _synthetic_truth():
@@ -42,24 +58,26 @@ def _synthetic_truth():
     }
 
 
-def _roots(truths):
-    return [arg for name, t in truths.items() for arg in ("--root", f"{name}={t['root']}")]
-
-
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    """Fixtures of every dataset, a tiny_lrn checkpoint and one checkpoint-mode run."""
+    """Fixtures of every dataset, a tiny_lrn checkpoint and one run of scripts/eval.py on all."""
     base = tmp_path_factory.mktemp("e2e")
     truths = {name: write_fixture(name, base / name, num=2) for name in WRITERS}
     torch.manual_seed(0)
     checkpoint = save_model(base / "tiny.pt", build_model("tiny_lrn"))
-    common = ["--datasets", *DATASETS, *_roots(truths), "--allow-partial", "--short-side", "64"]
-    common += ["--synthetic-num", "2", "--synthetic-size", "64x96"]
+    roots = {name: str(t["root"]) for name, t in truths.items()}
     truths["synthetic"] = _synthetic_truth()
     out = base / "ckpt_out"
-    argv = [*common, "--checkpoint", str(checkpoint), "--out", str(out)]
-    assert eval_script.main([*argv, "--save-predictions", str(base / "pred"), "--no-progress"]) == 0
-    return {"base": base, "truths": truths, "common": common, "out": out}
+    flags = [arg for name, root in roots.items() for arg in ("--root", f"{name}={root}")]
+    done = run_script(
+        "eval", "--datasets", *DATASETS, *flags, "--allow-partial", "--short-side", "64",
+        "--synthetic-num", "2", "--synthetic-size", "64x96", "--checkpoint", checkpoint,
+        "--out", out, "--save-predictions", base / "pred", "--no-progress",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    synthetic = {"dataset_options": {"synthetic": SYNTHETIC}}
+    return {"base": base, "truths": truths, "roots": roots, "out": out, "stdout": done.stdout,
+            "checkpoint": checkpoint, "synthetic": synthetic}  # fmt: skip
 
 
 def _csv(path):
@@ -67,8 +85,12 @@ def _csv(path):
         return list(csv.DictReader(f))
 
 
+def _datasets(out):
+    return json.loads((Path(out) / "summary.json").read_text())["datasets"]
+
+
 def test_checkpoint_run_writes_summary_csv_and_table(world):
-    summary = json.loads((world["out"] / "summary.json").read_text())
+    summary = _datasets(world["out"])
     assert sorted(summary) == sorted(DATASETS)
     for name, result in summary.items():
         assert result["num_samples"] == 2, name
@@ -86,17 +108,14 @@ def test_checkpoint_run_writes_summary_csv_and_table(world):
     assert table.splitlines()[0].startswith("| method | tum δ>1.25 | nyu δ>1.25 | sintel rel")
 
 
-def test_predictions_mode_reproduces_checkpoint_mode(world):
-    out = world["base"] / "pred_out"
-    argv = [*world["common"], "--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
-    assert eval_script.main([*argv, "--out", str(out), "--no-progress"]) == 0
+def test_predictions_mode_reproduces_checkpoint_mode(world, tmp_path):
+    summary = evaluate(tmp_path, DATASETS, world["roots"], predictions=world["base"] / "pred",
+                       space="log_depth", **world["synthetic"])  # fmt: skip
     # A saved .npz holds the log depth and the network's disparity (resized in disparity, the
     # official pred.exp() path) at the GT size, so every column replays exactly.
     for name in DATASETS:
-        assert _csv(out / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
-    a = json.loads((out / "summary.json").read_text())
-    b = json.loads((world["out"] / "summary.json").read_text())
-    assert a == b
+        assert _csv(tmp_path / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
+    assert summary["datasets"] == _datasets(world["out"]) == _datasets(tmp_path)
 
 
 def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
@@ -107,9 +126,8 @@ def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
         for sample_id in truth["ids"]:
             depth = np.where(truth["mask"][sample_id], truth["depth_m"][sample_id], 1.0)
             np.save(tmp_path / "pred" / name / f"{sample_id}.npy", 3.5 * depth.astype(np.float32))
-    argv = [*world["common"], "--predictions", str(tmp_path / "pred"), "--space", "depth"]
-    assert eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"]) == 0
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    summary = evaluate(tmp_path / "out", DATASETS, world["roots"], predictions=tmp_path / "pred",
+                       space="depth", **world["synthetic"])["datasets"]  # fmt: skip
     for name, result in summary.items():
         assert result["scale"]["rel"] == pytest.approx(0, abs=1e-5), name
         assert result["scale"]["delta1_err"] == 0, name
@@ -123,39 +141,33 @@ def test_missing_prediction_file_names_the_sample(world, tmp_path):
     pred.mkdir(parents=True)
     first, second = world["truths"][name]["ids"][:2]
     np.save(pred / f"{first}.npy", np.zeros((48, 64), np.float32))
-    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
-    argv += ["--allow-partial", "--predictions", str(tmp_path / "pred"), "--space", "log_depth"]
     # the whole split is scanned first, then every sample without a prediction is named
     with pytest.raises(BadSamplesError, match=f"1 of 2 samples .*sample {name}/{second}"):
-        eval_script.main([*argv, "--out", str(tmp_path / "out"), "--no-progress"])
+        evaluate(tmp_path / "out", [name], world["roots"], predictions=tmp_path / "pred",
+                 space="log_depth")  # fmt: skip
 
 
 def test_wrong_space_and_transposed_predictions_name_the_sample(world, tmp_path):
     name = "tum"
     ids = world["truths"][name]["ids"]
-    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
-    argv += ["--allow-partial", "--predictions", str(tmp_path / "pred"), "--out", str(tmp_path)]
     (tmp_path / "pred" / name).mkdir(parents=True)
     for sample_id in ids:
         np.save(tmp_path / "pred" / name / f"{sample_id}.npy", -np.ones((48, 64), np.float32))
+    files = {"predictions": tmp_path / "pred"}
     with pytest.raises(ValueError, match=f"sample {ids[0]}.*> 0"):
-        eval_script.main([*argv, "--space", "depth", "--no-progress"])
+        evaluate(tmp_path / "a", [name], world["roots"], space="depth", **files)
     np.save(tmp_path / "pred" / name / f"{ids[0]}.npy", np.ones((640, 160), np.float32))
     with pytest.raises(ValueError, match=f"sample {ids[0]}.*aspect"):
-        eval_script.main([*argv, "--space", "log_depth", "--no-progress"])
+        evaluate(tmp_path / "b", [name], world["roots"], space="log_depth", **files)
 
 
 def test_partial_download_is_refused_with_counts(world, tmp_path):
-    name = "ibims1"
-    argv = ["--datasets", name, "--root", f"{name}={world['truths'][name]['root']}"]
-    argv += ["--predictions", str(tmp_path), "--space", "depth", "--out", str(tmp_path / "o")]
     with pytest.raises(FileNotFoundError, match="found 2 of 100"):
-        eval_script.main([*argv, "--no-progress"])
+        evaluate(tmp_path / "o", ["ibims1"], world["roots"], predictions=tmp_path, space="depth",
+                 allow_partial=False)  # fmt: skip
 
 
-def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
-    compare = _script("compare")
-
+def test_compare_ranks_methods_like_table_1(tmp_path):
     def summary(tum, nyu, sintel):
         cells = {"tum": ("delta1_err", tum), "nyu": ("delta1_err", nyu), "sintel": ("rel", sintel)}
         return {
@@ -173,26 +185,30 @@ def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
         "c": (0.30, 0.30, 0.20),
     }.items():
         (tmp_path / name).mkdir()
-        (tmp_path / name / "summary.json").write_text(json.dumps(summary(*values)))
+        # a and b as eval.py writes them now; c in the earlier flat layout, read the same
+        content = summary(*values) if name == "c" else {"datasets": summary(*values)}
+        (tmp_path / name / "summary.json").write_text(json.dumps(content))
     args = [f"{n}={tmp_path / n}" for n in "abc"]
-    assert compare.main([*args, "--out", str(tmp_path / "t.md")]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    done = run_script("compare", *args, "--out", tmp_path / "t.md")
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
     assert lines[0] == "| method | tum δ>1.25 | nyu δ>1.25 | sintel rel | rank |"
     # ranks a: 1,2,2 -> 1.67; b: 2,1,3 -> 2.00; c: 3,3,1 -> 2.33
     assert lines[2] == "| a | 0.100 | 0.200 | 0.300 | 1.67 |"
     assert lines[3].endswith("| 2.00 |") and lines[4].endswith("| 2.33 |")
     assert (tmp_path / "t.md").read_text().splitlines() == lines
-    assert compare.main([*args, "--alignment", "scale_shift"]) == 0
-    assert all(line.endswith("| 2.00 |") for line in capsys.readouterr().out.splitlines()[2:])
+    by_scale_shift = markdown_table({n: read_summary(tmp_path / n) for n in "abc"}, "scale_shift")
+    assert all(line.endswith("| 2.00 |") for line in by_scale_shift.splitlines()[2:])
 
 
 @pytest.mark.parametrize("name", ["stanford2d3ds", "eth3d"])  # eth3d: a 4x larger image
 def test_visualize_writes_panels_and_point_clouds(world, tmp_path, name):
-    visualize = _script("visualize")
     truth = world["truths"][name]
-    argv = ["--dataset", name, "--root", str(truth["root"]), "--num", "1", "--out", str(tmp_path)]
-    argv += ["--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
-    assert visualize.main(argv) == 0
+    done = run_script(
+        "visualize", "--dataset", name, "--root", truth["root"], "--num", "1", "--out", tmp_path,
+        "--predictions", world["base"] / "pred", "--space", "log_depth",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
     sample_id = truth["ids"][0]
     panels = cv2.imread(str(tmp_path / name / f"{sample_id}.png"))
     height, width = truth["depth_m"][sample_id].shape
@@ -205,11 +221,11 @@ def test_visualize_writes_panels_and_point_clouds(world, tmp_path, name):
 
 
 def test_evaluate_model_api_matches_the_cli_and_restores_train_mode(world):
-    model = load_model(world["base"] / "tiny.pt").train()
+    model = load_model(world["checkpoint"]).train()
     dataset = build_dataset("synthetic", root=None, split="test", **SYNTHETIC)
     result = evaluate_model(model, dataset, progress=False, short_side=64, return_rows=True)
     assert model.training
-    cli = json.loads((world["out"] / "summary.json").read_text())["synthetic"]
+    cli = _datasets(world["out"])["synthetic"]
     assert result["num_samples"] == cli["num_samples"] == 2
     for alignment in ("scale", "scale_shift"):
         assert result[alignment] == pytest.approx(cli[alignment], rel=1e-6)
@@ -221,12 +237,11 @@ def test_evaluate_model_api_matches_the_cli_and_restores_train_mode(world):
 
 
 def test_model_and_weights_mode_scores_like_the_checkpoint(world, tmp_path):
-    state = torch.load(world["base"] / "tiny.pt", weights_only=True)["model"]
+    state = torch.load(world["checkpoint"], weights_only=True)["model"]
     torch.save(state, tmp_path / "bare_state.pt")
-    data = ["--datasets", "synthetic", "--synthetic-num", "2", "--synthetic-size", "64x96"]
-    weights = ["--weights", str(tmp_path / "bare_state.pt"), "--out", str(tmp_path)]
-    argv = [*data, *weights, "--model", "tiny_lrn"]
-    assert eval_script.main([*argv, "--short-side", "64", "--no-progress"]) == 0
-    assert _csv(tmp_path / "synthetic.csv") == _csv(world["out"] / "synthetic.csv")
+    model = load_eval_model(model_name="tiny_lrn", weights=tmp_path / "bare_state.pt")
+    run = EvalRun(("synthetic",), tmp_path / "out", progress=False, **world["synthetic"])
+    run_evaluation(run, PredictionSource(model, short_side=64))
+    assert _csv(tmp_path / "out" / "synthetic.csv") == _csv(world["out"] / "synthetic.csv")
     with pytest.raises(ValueError, match="do not fit model 'small_lrn'"):
-        eval_script.main([*data, *weights, "--model", "small_lrn"])
+        load_eval_model(model_name="small_lrn", weights=tmp_path / "bare_state.pt")

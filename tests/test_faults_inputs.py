@@ -24,7 +24,7 @@ from gp2.models import build_model, save_model
 from gp2.models.inference import predict
 from tests.fixtures import eval_datasets as efx
 from tests.fixtures import train_datasets as tfx
-from tests.test_eval_e2e import eval_script
+from tests.test_eval_e2e import evaluate
 from tests.test_trainer import tiny_tree
 
 NUM_BAD = 5
@@ -131,14 +131,12 @@ def test_five_corrupt_eval_files_are_named_in_one_error_or_skipped_and_listed(tm
     for path in bad:
         _truncate(path)
     checkpoint = save_model(tmp_path / "tiny.pt", build_model("tiny_lrn"))
-    argv = ["--datasets", "tum", "--root", f"tum={truth['root']}", "--allow-partial"]
-    argv += ["--checkpoint", str(checkpoint), "--short-side", "64", "--no-progress"]
-    argv += ["--out", str(tmp_path / "out")]
+    flags = {"checkpoint": checkpoint, "short_side": 64}
     with pytest.raises(BadSamplesError, match=f"{NUM_BAD} of 7 samples") as err:
-        eval_script.main(argv)
+        evaluate(tmp_path / "out", ["tum"], {"tum": str(truth["root"])}, **flags)
     assert all(str(path) in str(err.value) for path in bad)
-    assert eval_script.main([*argv, "--skip-bad"]) == 0
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["tum"]
+    evaluate(tmp_path / "out", ["tum"], {"tum": str(truth["root"])}, on_bad="skip", **flags)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["datasets"]["tum"]
     assert summary["num_samples"] == 7 - NUM_BAD and len(summary["bad_samples"]) == NUM_BAD
     assert all(any(str(p) in line for line in summary["bad_samples"]) for p in bad)
     out = capsys.readouterr().out

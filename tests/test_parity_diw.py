@@ -7,10 +7,10 @@ import torch
 
 from gp2.data.build import build_dataset
 from gp2.evaluation import get_protocol
-from gp2.evaluation.evaluator import run_on_dataset
+from gp2.evaluation.evaluator import OrdinalEvaluator, run_on_dataset
 from gp2.evaluation.metrics import ordinal_errors, whdr
 from gp2.evaluation.predictions import Predictor
-from gp2.evaluation.scoring import Frame, OrdinalEvaluator, frame_prediction, prepare_sample
+from gp2.evaluation.scoring import Frame, frame_prediction, prepare_sample
 from gp2.registry import DATASETS
 from tests.fixtures.eval_datasets import DIW_SIZES, write_diw
 

@@ -1,11 +1,9 @@
-"""scripts/eval.py on fixtures in the official GP² release's layouts: ETH3D's full image given to
-the network and its scores at the 1/4 GT resolution, Sintel's two folders, DIW's WHDR in
-summary.json and table.md."""
+"""The evaluation of scripts/eval.py on fixtures in the official GP² release's layouts: ETH3D's
+full image given to the network and its scores at the 1/4 GT resolution, Sintel's two folders,
+DIW's WHDR in summary.json and table.md."""
 
 from __future__ import annotations
 
-import importlib.util
-import json
 from pathlib import Path
 
 import cv2
@@ -16,25 +14,16 @@ import torch
 from gp2.data import build_dataset
 from gp2.evaluation import evaluate_model
 from tests.fixtures.eval_datasets import DIW_SIZES, write_diw, write_fixture
-
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
-
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(f"_gp2_parity_{name}", SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.test_eval_e2e import evaluate
 
 
 def _eval(tmp_path: Path, dataset: str, root: Path, space: str) -> dict:
+    """What ``eval.py --datasets DATASET --predictions tmp_path/pred`` writes: the dataset's
+    result in summary.json, with ``table`` (table.md)."""
     out = tmp_path / "out"
-    argv = ["--datasets", dataset, "--root", f"{dataset}={root}", "--allow-partial"]
-    argv += ["--predictions", str(tmp_path / "pred"), "--space", space, "--out", str(out)]
-    assert _script("eval").main([*argv, "--no-progress"]) == 0
-    return json.loads((out / "summary.json").read_text())[dataset] | {
-        "table": (out / "table.md").read_text()
-    }
+    summary = evaluate(out, [dataset], {dataset: str(root)}, predictions=tmp_path / "pred",
+                       space=space)  # fmt: skip
+    return summary["datasets"][dataset] | {"table": (out / "table.md").read_text()}
 
 
 @pytest.mark.parametrize("dataset, options", [("eth3d", {}), ("sintel", {"layout": "release"})])

@@ -8,7 +8,8 @@ from gp2.evaluation.reference import compare_lines, reference_row
 from gp2.models import model_names
 from gp2.models.convert import OFFICIAL_GP2_MODELS
 from gp2.structures import Alignment
-from tests.test_parity_eval import _script, write_diw_predictions
+from tests.test_eval_e2e import evaluate
+from tests.test_parity_eval import write_diw_predictions
 
 
 def test_every_released_model_has_its_readme_row_in_gp2_units():
@@ -34,11 +35,10 @@ def test_lines_give_the_difference_for_the_datasets_both_have():
 
 def test_eval_script_prints_the_reference_row(tmp_path, capsys):
     write_diw_predictions(tmp_path)
-    argv = ["--datasets", "diw", "--root", f"diw={tmp_path / 'diw'}", "--allow-partial"]
-    argv += ["--predictions", str(tmp_path / "pred"), "--space", "disparity"]
-    argv += ["--out", str(tmp_path / "out2"), "--name", "b5_lrn", "--reference", "official"]
     capsys.readouterr()
-    assert _script("eval").main([*argv, "--no-progress"]) == 0
+    evaluate(tmp_path / "out2", ["diw"], {"diw": str(tmp_path / "diw")},
+             predictions=tmp_path / "pred", space="disparity", name="b5_lrn",
+             reference="official", reference_model="b5_lrn")  # fmt: skip
     printed = capsys.readouterr().out
     # Disparity predictions default to scale_shift in table.md; the reference reads scale.
     assert "gp2 0.3333  official 0.1256  diff +0.2077" in printed

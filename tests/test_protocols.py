@@ -1,4 +1,5 @@
 import math
+import re
 
 import pytest
 import torch
@@ -8,6 +9,7 @@ from gp2 import geometry
 from gp2.evaluation import PROTOCOLS, get_protocol, score_prediction
 from gp2.evaluation.protocols import crop_border_sample, valid_mask
 from gp2.evaluation.scoring import log_median_shift, prepare_sample
+from gp2.registry import Registry
 
 
 def _scene(seed=0, h=24, w=32, cap=10.0):
@@ -32,12 +34,14 @@ def _score(prediction, space, protocol="tum", seed=0):
 
 
 def test_table_has_the_paper_settings():
-    assert PROTOCOLS["nyu"].border_crop == 8 and PROTOCOLS["nyu"].depth_cap == 10
-    assert PROTOCOLS["nyu"].headline == PROTOCOLS["tum"].headline == "delta1_err"
+    nyu, tum = get_protocol("nyu"), get_protocol("tum")
+    assert nyu.border_crop == 8 and nyu.depth_cap == 10
+    assert nyu.headline == tum.headline == "delta1_err"
     for name in ("sintel", "eth3d"):
-        assert PROTOCOLS[name].depth_cap == 72 and PROTOCOLS[name].headline == "rel"
-    assert PROTOCOLS["ibims1"].headline == "rel" and PROTOCOLS["synthetic"].depth_cap == 80
-    with pytest.raises(KeyError, match="ibims1"):
+        assert get_protocol(name).depth_cap == 72 and get_protocol(name).headline == "rel"
+    assert get_protocol("ibims1").headline == "rel" and get_protocol("synthetic").depth_cap == 80
+    assert isinstance(PROTOCOLS, Registry) and all(PROTOCOLS.get(n).name == n for n in PROTOCOLS)
+    with pytest.raises(KeyError, match=re.escape("protocol 'ibims'. Did you mean 'ibims1'?")):
         get_protocol("ibims")
 
 

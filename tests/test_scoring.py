@@ -8,7 +8,6 @@ from torch import nn
 
 from gp2 import models
 from gp2.data import build_dataset
-from gp2.data.evalsets import open_eval_dataset
 from gp2.evaluation import (
     DatasetEvaluator,
     PredictionWriter,
@@ -17,6 +16,7 @@ from gp2.evaluation import (
     file_predictor,
     get_protocol,
     model_predictor,
+    open_eval_dataset,
     planarity_row,
     score_prediction,
     scoring,
@@ -269,8 +269,11 @@ def test_coarser_gt_keeps_the_image_and_moves_the_intrinsics_to_the_gt_grid():
 
 
 def test_open_eval_dataset_renders_procedural_sets_and_asks_for_other_roots():
-    dataset, note = open_eval_dataset("synthetic", None, num=2, size=(16, 16))
-    assert note is None and len(dataset) == 2 and dataset[0]["target"].shape == (1, 16, 16)
+    opened = open_eval_dataset("synthetic", None, num=2, size=(16, 16))
+    dataset = opened.dataset
+    assert opened.report is None and opened.partial() is None and opened.num_official == 2
+    assert len(dataset) == 2 and dataset[0]["target"].shape == (1, 16, 16)
+    assert opened.partial(max_samples=1) == "first 1 of 2 samples"
     assert not get_protocol("synthetic").needs_root and get_protocol("nyu").needs_root
     with pytest.raises(ValueError, match="--root nyu=DIR"):
         open_eval_dataset("nyu", None)

@@ -3,7 +3,6 @@
 from gp2.data import adapters  # noqa: F401  (registers every adapter)
 from gp2.data.base import DepthDataset
 from gp2.data.build import build_dataset, dataset_names
-from gp2.data.evalsets import open_eval_dataset
 from gp2.data.subsets import UtsRatioSplit
 from gp2.errors import SampleReadError
 
@@ -13,5 +12,4 @@ __all__ = [
     "UtsRatioSplit",
     "build_dataset",
     "dataset_names",
-    "open_eval_dataset",
 ]

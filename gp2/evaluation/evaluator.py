@@ -2,11 +2,12 @@
 
 In the roles of detectron2's ``DatasetEvaluator`` (docs/design.md §6): :func:`run_on_dataset`
 is the loop (prepare each sample, predict a batch, bring each prediction to the GT once) and
-hands every ``(sample, prediction)`` to its consumers' ``process``; :class:`DatasetEvaluator`
-(``reset`` / ``process`` / ``evaluate``) turns them into per-sample rows
-(``gp2.evaluation.scoring``) and a summary: means over images (``gp2.evaluation.metrics``).
-Where predictions come from is ``gp2.evaluation.predictions``; opening datasets and models,
-``gp2.data.evalsets`` and ``gp2.models.io``.
+hands every ``(sample, prediction)`` to its consumers' ``process``; the evaluator of the
+protocol's ground truth (:func:`make_evaluator`: :class:`DatasetEvaluator` for dense depth,
+:class:`OrdinalEvaluator` for ordinal pairs; ``reset`` / ``process`` / ``evaluate``) turns them
+into per-sample rows (``gp2.evaluation.scoring``) and a summary: means over images
+(``gp2.evaluation.metrics``). :func:`evaluate_dataset` scores one opened benchmark split
+(``gp2.evaluation.datasets``) from a :class:`~gp2.evaluation.predictions.PredictionSource`.
 """
 
 from __future__ import annotations
@@ -19,63 +20,35 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from gp2.data.evalsets import open_eval_dataset
 from gp2.errors import BadSamplesError, PathEscapeError, SampleReadError
-from gp2.evaluation.metrics import DEPTH_METRICS, MIN_VALID_PIXELS, POINT_METRICS, mean_over_images
+from gp2.evaluation.datasets import EvalDataset
+from gp2.evaluation.metrics import (
+    DEPTH_METRICS,
+    MIN_VALID_PIXELS,
+    POINT_METRICS,
+    mean_over_images,
+    whdr,
+)
 from gp2.evaluation.predictions import (
     PredictFn,
-    PredictionWriter,
+    PredictionSource,
     Predictor,
     as_predictor,
-    file_predictor,
     model_predictor,
-    resize_image,
+    model_space,
 )
-from gp2.evaluation.protocols import Protocol, protocol_for
+from gp2.evaluation.protocols import GroundTruth, Protocol, protocol_for
 from gp2.evaluation.scoring import (
     ALIGNMENTS,
     DEFAULT_ALIGNMENT,
-    PREDICTION_SPACES,
     RowHook,
-    ScoredSample,
     align_framed,
-    align_prediction,
-    check_prediction,
     frame_prediction,
+    ordinal_row,
     prepare_sample,
-    resize_prediction,
     score_aligned,
-    score_prediction,
 )
-from gp2.models.inference import network_input_size
-from gp2.models.io import load_eval_model
 from gp2.structures import PredictionSpace, Sample
-
-# Names that lived here before the evaluation was split into its roles; kept for callers.
-__all__ = [
-    "BadSamplesError",
-    "DatasetEvaluator",
-    "PREDICTION_SPACES",
-    "PredictionWriter",
-    "Predictor",
-    "RowHook",
-    "ScoredSample",
-    "align_prediction",
-    "check_prediction",
-    "evaluate_model",
-    "evaluate_predictions",
-    "file_predictor",
-    "load_eval_model",
-    "model_predictor",
-    "network_input_size",
-    "open_eval_dataset",
-    "prepare_sample",
-    "resize_image",
-    "resize_prediction",
-    "run_on_dataset",
-    "score_prediction",
-    "summarize",
-]
 
 ROW_KEYS = ("id", "num_valid")
 # What an unreadable sample or prediction file raises (a path escape is never just bad data).
@@ -146,6 +119,46 @@ class DatasetEvaluator:
         return summarize(self.rows, self.protocol, self.space)
 
 
+class OrdinalEvaluator:
+    """Rows and summary of a dataset with ordinal GT (``GroundTruth.ORDINAL``), with the dense
+    summary's shape (``{"scale": {"whdr": v}, "scale_shift": {...}, "extra": {}, ...}``). WHDR
+    averages every image's pairs (the official code counts every image)."""
+
+    def __init__(self, protocol: Protocol, space: PredictionSpace | str) -> None:
+        if protocol.ground_truth is not GroundTruth.ORDINAL:
+            raise ValueError(f"protocol {protocol.name} has {protocol.ground_truth.value} GT")
+        self.protocol, self.space = protocol, PredictionSpace(space)
+        self.rows: list[dict[str, Any]] = []
+
+    def reset(self) -> None:
+        self.rows = []
+
+    def process(self, sample: Sample, prediction: Tensor) -> None:
+        self.rows.append(ordinal_row(prediction, self.space, sample))
+
+    def evaluate(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {
+            a.value: {"whdr": whdr([r[f"{a.value}_whdr"] for r in self.rows])} for a in ALIGNMENTS
+        }
+        summary["extra"] = {}
+        summary["num_samples"] = summary["num_scored"] = len(self.rows)
+        summary["default_alignment"] = DEFAULT_ALIGNMENT[self.space].value
+        summary["headline"] = self.protocol.headline
+        return summary
+
+
+def make_evaluator(
+    protocol: Protocol, space: PredictionSpace | str, row_hooks: Sequence[RowHook] = ()
+) -> DatasetEvaluator | OrdinalEvaluator:
+    """The evaluator of ``protocol``'s ground truth, for predictions in ``space``: dense depth
+    (with ``row_hooks``) or ordinal pairs (which take no row hooks)."""
+    if protocol.ground_truth is GroundTruth.ORDINAL:
+        if row_hooks:
+            raise ValueError(f"protocol {protocol.name} scores ordinal pairs: no row hooks")
+        return OrdinalEvaluator(protocol, space)
+    return DatasetEvaluator(protocol, space, row_hooks)
+
+
 def run_on_dataset(
     dataset: Sequence[Sample],
     predictor: Predictor | PredictFn,
@@ -166,6 +179,8 @@ def run_on_dataset(
     after the whole split, ``on_bad="raise"`` raises :class:`BadSamplesError` naming them all,
     ``"skip"`` returns the list (``"<what>: <reason>"`` per sample).
     """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     predictor = as_predictor(predictor)
     total = len(dataset) if max_samples is None else min(max_samples, len(dataset))
     for consumer in consumers:
@@ -236,7 +251,7 @@ def evaluate_predictions(
     :func:`run_on_dataset`; with ``on_bad="skip"`` the summary lists them in ``"bad_samples"``.
     """
     protocol = protocol_for(dataset, protocol)
-    evaluator = DatasetEvaluator(protocol, space, row_hooks)
+    evaluator = make_evaluator(protocol, space, row_hooks)
     bad = run_on_dataset(
         dataset,
         predictor,
@@ -276,7 +291,7 @@ def evaluate_model(
     "num_samples": n, ...}`` (see :func:`summarize`); the model is put in eval mode for the
     run and its training mode restored afterwards.
     """
-    space = PredictionSpace(getattr(model, "output_space", PredictionSpace.LOG_DEPTH))
+    space = model_space(model)
     was_training = model.training
     model.eval()
     try:
@@ -294,3 +309,52 @@ def evaluate_model(
         )
     finally:
         model.train(was_training)
+
+
+def evaluate_dataset(
+    opened: EvalDataset,
+    source: PredictionSource,
+    *,
+    device: str = "cpu",
+    batch_size: int = 1,
+    progress: bool = True,
+    max_samples: int | None = None,
+    on_bad: OnBad = "raise",
+    consumers: Sequence[SampleConsumer] = (),
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The summary and per-sample rows of one opened benchmark split, scored under its protocol
+    by the evaluator of its ground truth, from ``source`` (a model or prediction files).
+
+    Beyond :func:`evaluate_predictions`'s keys, the summary has ``num_official`` (the split's
+    official size, None where unknown) and, when less than the whole official split is scored
+    (a partial download, or ``max_samples``), ``partial``: why. A run that scores no sample
+    (none read, or none with more than ``MIN_VALID_PIXELS`` valid pixels) is a ``ValueError``.
+    """
+    protocol = opened.protocol
+    summary = evaluate_predictions(
+        opened.dataset,
+        source.predictor(protocol.name, device),
+        source.output_space,
+        protocol,
+        device=device,
+        batch_size=batch_size,
+        progress=progress,
+        max_samples=max_samples,
+        return_rows=True,
+        consumers=consumers,
+        on_bad=on_bad,
+    )
+    rows = summary.pop("rows")
+    if summary["num_scored"] == 0:
+        total = min(len(opened.dataset), max_samples or len(opened.dataset))
+        unreadable = len(summary.get("bad_samples", []))
+        raise ValueError(
+            f"{protocol.name}: no sample scored ({summary['num_samples']} of {total} read, "
+            f"{unreadable} unreadable; an image counts with more than {MIN_VALID_PIXELS} valid "
+            "pixels): check the root, the split and the predictions"
+        )
+    summary["num_official"] = opened.num_official
+    partial = opened.partial(max_samples)
+    if partial:
+        summary["partial"] = partial
+    return summary, rows

@@ -32,7 +32,7 @@ from gp2.evaluation.scoring import Frame, as_framed
 from gp2.fileio import atomic_path
 from gp2.models.inference import DEFAULT_MAX_PIXELS, check_network_size, network_input_size
 from gp2.paths import check_relative_name, contained
-from gp2.structures import Sample
+from gp2.structures import PredictionSpace, Sample
 
 PREDICTION_SUFFIXES = (".npz", ".npy", ".pfm", ".png")
 SAVED_KEYS = ("prediction", "disparity")  # the arrays of a saved .npz; disparity optional
@@ -93,6 +93,11 @@ def model_predictor(
         return outputs
 
     return Predictor(predict, Frame.SAMPLE)
+
+
+def model_space(model: torch.nn.Module) -> PredictionSpace:
+    """The space a model predicts: its ``output_space`` (default log depth)."""
+    return PredictionSpace(getattr(model, "output_space", PredictionSpace.LOG_DEPTH))
 
 
 # --- files ---------------------------------------------------------------------------------------
@@ -225,3 +230,36 @@ class PredictionWriter:
 
     def evaluate(self) -> dict[str, int]:
         return {"num_saved": self.num_written}
+
+
+# --- what a run scores ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PredictionSource:
+    """What an evaluation scores: ``model`` (in eval mode, predicting its ``output_space``) run
+    at ``short_side`` with network inputs above ``max_pixels`` refused, or the files of any
+    method under ``directory`` (``DIR/<dataset>/<id>.*``) in ``space``."""
+
+    model: torch.nn.Module | None = None
+    directory: Path | None = None
+    space: PredictionSpace | str | None = None
+    short_side: int = 384
+    max_pixels: int | None = DEFAULT_MAX_PIXELS
+
+    def __post_init__(self) -> None:
+        if (self.model is None) == (self.directory is None):
+            raise ValueError("a prediction source is a model or a folder of predictions")
+        if self.directory is not None and self.space is None:
+            raise ValueError(f"predictions in {self.directory} need their space")
+
+    @property
+    def output_space(self) -> PredictionSpace:
+        """The space the predictions are in."""
+        return model_space(self.model) if self.model is not None else PredictionSpace(self.space)
+
+    def predictor(self, dataset: str, device: str | torch.device = "cpu") -> Predictor:
+        """The predictor of benchmark ``dataset``: the model on ``device``, or its files."""
+        if self.model is not None:
+            return model_predictor(self.model, device, self.short_side, self.max_pixels)
+        return file_predictor(self.directory, dataset)

@@ -17,13 +17,13 @@ resized in disparity (the official UTS and UTSS paths).
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
 from enum import Enum
 
 from torch import Tensor
 
+from gp2.registry import Registry
 from gp2.structures import Sample
 
 # The per-pixel maps of a sample that a border crop cuts (those present).
@@ -68,31 +68,26 @@ class Protocol:
 # The one table. Caps and headline metrics follow the official config (NYU/TUM -> delta1,
 # Sintel/ETH3D -> rel, DIW -> whdr); iBims-1 cap 10 and 2D-3D-S cap 20 are our choices (no
 # reference code).
-PROTOCOLS: dict[str, Protocol] = {
-    p.name: p
-    for p in (
-        Protocol("nyu", depth_cap=10.0, headline="delta1_err", border_crop=8),
-        Protocol("tum", depth_cap=10.0, headline="delta1_err"),
-        Protocol("sintel", depth_cap=72.0, headline="rel"),
-        Protocol("eth3d", depth_cap=72.0, headline="rel"),
-        # The ETH3D site's own images and GT (adapter eth3d_raw): the paper's cap, not its data.
-        Protocol("eth3d_raw", depth_cap=72.0, headline="rel"),
-        Protocol("ibims1", depth_cap=10.0, headline="rel"),
-        Protocol("stanford2d3ds", depth_cap=20.0, headline="point_rmse", points=True),
-        # DIW (official eval): WHDR of the one ordinal pair per image; no depth, so no cap.
-        Protocol("diw", depth_cap=math.inf, headline="whdr", ground_truth=GroundTruth.ORDINAL),
-        Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True, needs_root=False),
-    )
-}
+PROTOCOLS: Registry[Protocol] = Registry("protocol")
+for _protocol in (
+    Protocol("nyu", depth_cap=10.0, headline="delta1_err", border_crop=8),
+    Protocol("tum", depth_cap=10.0, headline="delta1_err"),
+    Protocol("sintel", depth_cap=72.0, headline="rel"),
+    Protocol("eth3d", depth_cap=72.0, headline="rel"),
+    # The ETH3D site's own images and GT (adapter eth3d_raw): the paper's cap, not its data.
+    Protocol("eth3d_raw", depth_cap=72.0, headline="rel"),
+    Protocol("ibims1", depth_cap=10.0, headline="rel"),
+    Protocol("stanford2d3ds", depth_cap=20.0, headline="point_rmse", points=True),
+    # DIW (official eval): WHDR of the one ordinal pair per image; no depth, so no cap.
+    Protocol("diw", depth_cap=math.inf, headline="whdr", ground_truth=GroundTruth.ORDINAL),
+    Protocol("synthetic", depth_cap=80.0, headline="delta1_err", points=True, needs_root=False),
+):
+    PROTOCOLS.register(_protocol.name)(_protocol)
 
 
 def get_protocol(name: str) -> Protocol:
     """The protocol ``name``; ``KeyError`` listing the known ones (and the closest) otherwise."""
-    if name in PROTOCOLS:
-        return PROTOCOLS[name]
-    close = difflib.get_close_matches(name, PROTOCOLS, n=1)
-    hint = f" Did you mean {close[0]!r}?" if close else ""
-    raise KeyError(f"unknown protocol {name!r}.{hint} Known protocols: {', '.join(PROTOCOLS)}")
+    return PROTOCOLS.get(name)
 
 
 def protocol_for(dataset: object, protocol: str | Protocol | None = None) -> Protocol:

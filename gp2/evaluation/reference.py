@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gp2.evaluation.protocols import get_protocol
+from gp2.evaluation.report import scored_of_official
 from gp2.structures import Alignment
 
 OFFICIAL_README = "SamsungLabs/geometry-preserving-de README, model zoo table"
@@ -63,20 +64,53 @@ def reference_row(source: str, model: str) -> Reference | None:
     return REFERENCES[source].get(model)
 
 
-def compare_lines(reference: Reference, results: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    """One line per dataset of ``results`` (summary.json content) the reference has: its
-    headline metric, gp2's value under the reference's alignment, the published one and the
-    difference (gp2 minus published)."""
-    lines = [f"reference: {reference.model} from {reference.source} ({reference.alignment.value})"]
-    for dataset, summary in results.items():
+def comparison(reference: Reference, results: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """The reference beside ``results`` (``{dataset: result}``, as summary.json holds them), as
+    data: for each dataset both have, its headline metric, gp2's value under the reference's
+    alignment, the published one, the difference (gp2 minus published; None without a value of
+    gp2's) and ``partial`` (why the split was scored partially, else None)."""
+    rows = {}
+    for dataset, result in results.items():
         if dataset not in reference.values:
             continue
-        metric = get_protocol(dataset).headline
-        ours = summary.get(reference.alignment.value, {}).get(metric)
+        metric = result.get("headline") or get_protocol(dataset).headline
+        ours = result.get(reference.alignment.value, {}).get(metric)
         published = reference.values[dataset]
-        shown = "–" if ours is None else f"{ours:.4f}"
-        diff = "–" if ours is None else f"{ours - published:+.4f}"
-        lines.append(
-            f"  {dataset:8s} {metric:10s} gp2 {shown}  official {published:.4f}  diff {diff}"
+        rows[dataset] = {
+            "metric": metric,
+            "gp2": ours,
+            "published": published,
+            "diff": None if ours is None else ours - published,
+            "partial": result.get("partial"),
+        }
+    return {
+        "model": reference.model,
+        "source": reference.source,
+        "alignment": reference.alignment.value,
+        "datasets": rows,
+    }
+
+
+def compare_lines(reference: Reference, results: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """One line per dataset of ``results`` (``{dataset: result}``) the reference has: its
+    headline metric, gp2's value under the reference's alignment, the published one and the
+    difference (gp2 minus published), marked when the split was scored partially."""
+    compared = comparison(reference, results)
+    lines = [f"reference: {reference.model} from {reference.source} ({reference.alignment.value})"]
+    for dataset, row in compared["datasets"].items():
+        shown = "–" if row["gp2"] is None else f"{row['gp2']:.4f}"
+        diff = "–" if row["diff"] is None else f"{row['diff']:+.4f}"
+        line = (
+            f"  {dataset:8s} {row['metric']:10s} gp2 {shown}  official {row['published']:.4f}  "
+            f"diff {diff}"
         )
+        if row["partial"]:
+            line += f"  (PARTIAL split: {scored_of_official(results[dataset])})"
+        lines.append(line)
     return lines
+
+
+def partial_compared(reference: Reference, partial: Mapping[str, str | None]) -> list[str]:
+    """The datasets the reference has whose split is scored partially (``partial``: dataset ->
+    why, or None), in the order given."""
+    return [name for name, why in partial.items() if why and name in reference.values]

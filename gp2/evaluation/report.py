@@ -17,12 +17,14 @@ import numpy as np
 
 from gp2.evaluation.protocols import PROTOCOLS
 from gp2.fileio import write_bytes_atomic, write_text_atomic
+from gp2.structures import Alignment
 
 # The paper's Table 1 columns, in its order (DIW where the official README puts it, between
 # Sintel and ETH3D); other benchmarks follow, by name.
 PAPER_DATASETS = ("tum", "nyu", "sintel", "diw", "eth3d", "ibims1")
 # Column titles of the headline metrics (others: the metric's name).
 METRIC_TITLES = {"delta1_err": "δ>1.25", "rel": "rel", "point_rmse": "pt-RMSE", "whdr": "WHDR"}
+PARTIAL_MARK = "†"  # a table value from a split scored partially
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -43,13 +45,16 @@ def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
 
 
 def read_summary(path: str | Path) -> dict[str, Any]:
-    """A ``summary.json`` written by scripts/eval.py (``path`` may be its folder)."""
+    """The per-dataset results ``{dataset: result}`` of a ``summary.json`` written by
+    scripts/eval.py (``path`` may be its folder); a file of the earlier flat layout (datasets at
+    the top, no ``provenance``) reads the same."""
     path = Path(path)
     if path.is_dir():
         path = path / "summary.json"
     if not path.is_file():
         raise FileNotFoundError(f"no summary at {path}; expected the OUT folder of scripts/eval.py")
-    return json.loads(path.read_text())
+    summary = json.loads(path.read_text())
+    return summary.get("datasets", summary)
 
 
 def headline_value(result: Mapping[str, Any], dataset: str, alignment: str) -> float | None:
@@ -57,8 +62,34 @@ def headline_value(result: Mapping[str, Any], dataset: str, alignment: str) -> f
     (``"default"``: the alignment the model's output space picks)."""
     if alignment == "default":
         alignment = result.get("default_alignment", "uts")
-    headline = result.get("headline") or PROTOCOLS[dataset].headline
+    headline = result.get("headline") or PROTOCOLS.get(dataset).headline
     return result.get(alignment, {}).get(headline)
+
+
+def scored_of_official(result: Mapping[str, Any]) -> str:
+    """How much of the official split one dataset's result scored, e.g. "3 of 654 official
+    samples scored"."""
+    scored, official = result["num_scored"], result.get("num_official")
+    if official is None:
+        return f"{scored} samples scored (the official split's size is unknown)"
+    return f"{scored} of {official} official samples scored"
+
+
+def headline_line(result: Mapping[str, Any]) -> str:
+    """One dataset's result on one line: the headline metric under both alignments, the samples
+    it averages, the skipped ones, and whether the split was scored partially."""
+    headline = result["headline"]
+    values = {a.value: result[a.value].get(headline) for a in Alignment}
+    shown = ", ".join(f"{a} {headline} {v:.4f}" for a, v in values.items() if v is not None)
+    line = f"{shown} over {result['num_scored']} of {result['num_samples']} samples"
+    too_few = result["num_samples"] - result["num_scored"]
+    if too_few:
+        line += f" ({too_few} with too few valid pixels)"
+    if result.get("bad_samples"):
+        line += f"; {len(result['bad_samples'])} unreadable samples skipped"
+    if "partial" in result:
+        line += f"; partial split: {scored_of_official(result)}"
+    return line
 
 
 def average_ranks(table: list[list[float | None]]) -> list[float | None]:
@@ -79,9 +110,10 @@ def _dataset_order(names: set[str]) -> list[str]:
 
 
 def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
-    """One row per method (``results``: method -> summary.json content), the paper's columns
-    (TUM δ, NYU δ, Sintel rel, DIW WHDR, ETH3D rel, iBims rel, then others) and the average
-    rank."""
+    """One row per method (``results``: method -> ``{dataset: result}``, as
+    :func:`read_summary` gives), the paper's columns (TUM δ, NYU δ, Sintel rel, DIW WHDR, ETH3D
+    rel, iBims rel, then others) and the average rank. A value from a partially scored split is
+    marked :data:`PARTIAL_MARK` and explained below the table."""
     datasets = _dataset_order({d for summary in results.values() for d in summary})
     values = [
         [headline_value(s[d], d, alignment) if d in s else None for d in datasets]
@@ -90,17 +122,23 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "d
     ranks = average_ranks(values)
     header = ["method"] + [_column_title(d, results) for d in datasets] + ["rank"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, row, rank in zip(results, values, ranks):
+    notes = []
+    for (name, summary), row, rank in zip(results.items(), values, ranks):
         cells = [_fmt(v) for v in row] + ([f"{rank:.2f}"] if rank is not None else ["–"])
+        for k, dataset in enumerate(datasets):
+            if "partial" in summary.get(dataset, {}):
+                cells[k] += PARTIAL_MARK
+                who = f"{name} " if len(results) > 1 else ""
+                notes.append(f"{PARTIAL_MARK} {who}{dataset}: partial split, "
+                             f"{scored_of_official(summary[dataset])}")  # fmt: skip
         lines.append("| " + " | ".join([name, *cells]) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + (["", *notes] if notes else [])) + "\n"
 
 
 def _column_title(dataset: str, results: Mapping[str, Mapping[str, Any]]) -> str:
-    headline = (
-        next((s[dataset].get("headline") for s in results.values() if dataset in s), None)
-        or PROTOCOLS.get(dataset, PROTOCOLS["synthetic"]).headline
-    )
+    headline = next((s[dataset].get("headline") for s in results.values() if dataset in s), None)
+    if headline is None:
+        headline = PROTOCOLS.get(dataset if dataset in PROTOCOLS else "synthetic").headline
     symbol = METRIC_TITLES.get(headline, headline)
     return f"{dataset} {symbol}"
 

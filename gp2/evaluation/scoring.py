@@ -38,11 +38,9 @@ from gp2.evaluation.metrics import (
     depth_metrics,
     disparity_shift_error,
     ordinal_errors,
-    whdr,
 )
 from gp2.evaluation.planarity import planarity_error, right_angle_error
 from gp2.evaluation.protocols import (
-    GroundTruth,
     Protocol,
     crop_border,
     crop_border_sample,
@@ -485,32 +483,3 @@ def ordinal_row(values: Tensor, space: PredictionSpace | str, sample: Sample) ->
         errors = ordinal_errors(nearer_is_larger, pairs)
         row[f"{alignment.value}_whdr"] = float(errors.mean())
     return row
-
-
-class OrdinalEvaluator:
-    """Rows and summary of a dataset with ordinal GT (``GroundTruth.ORDINAL``): a consumer of
-    ``gp2.evaluation.evaluator.run_on_dataset`` (reset/process/evaluate) whose summary has the
-    dense one's shape (``{"scale": {"whdr": v}, "scale_shift": {...}, "extra": {}, ...}``).
-    WHDR averages every image's pairs (the official code counts every image)."""
-
-    def __init__(self, protocol: Protocol, space: PredictionSpace | str) -> None:
-        if protocol.ground_truth is not GroundTruth.ORDINAL:
-            raise ValueError(f"protocol {protocol.name} has {protocol.ground_truth.value} GT")
-        self.protocol, self.space = protocol, PredictionSpace(space)
-        self.rows: list[dict[str, Any]] = []
-
-    def reset(self) -> None:
-        self.rows = []
-
-    def process(self, sample: Sample, prediction: Tensor) -> None:
-        self.rows.append(ordinal_row(prediction, self.space, sample))
-
-    def evaluate(self) -> dict[str, Any]:
-        summary: dict[str, Any] = {
-            a.value: {"whdr": whdr([r[f"{a.value}_whdr"] for r in self.rows])} for a in ALIGNMENTS
-        }
-        summary["extra"] = {}
-        summary["num_samples"] = summary["num_scored"] = len(self.rows)
-        summary["default_alignment"] = DEFAULT_ALIGNMENT[self.space].value
-        summary["headline"] = self.protocol.headline
-        return summary
