@@ -83,7 +83,7 @@ def test_the_published_row_is_refused_on_a_partial_split_unless_asked_then_saved
     assert saved["reference"] == summary["reference"]
     lines = (tmp_path / "shown" / "reference.md").read_text().splitlines()
     assert "README" in lines[0] and f"diff {row['diff']:+.4f}" in lines[1]
-    assert lines[1].endswith("(PARTIAL split: 2 of 1815 official samples scored)")
+    assert lines[1].endswith("(partial split: 2 of 1815 official samples scored)")
 
 
 def test_provenance_names_the_source_its_hash_the_short_side_and_the_code(world, tmp_path):
@@ -105,6 +105,7 @@ def test_provenance_names_the_source_its_hash_the_short_side_and_the_code(world,
 def test_a_reused_out_folder_is_refused_unless_overwrite_which_removes_only_gp2_files(
     world, tmp_path
 ):
+    (tmp_path / "manifests" / "tum").mkdir(parents=True)  # scans only: not a run's results
     _score(world, tmp_path, ["synthetic"])
     (tmp_path / "notes.txt").write_text("mine")
     stale = r"\(summary\.json, table\.md, synthetic\.csv\)"
@@ -112,12 +113,8 @@ def test_a_reused_out_folder_is_refused_unless_overwrite_which_removes_only_gp2_
         _score(world, tmp_path, ["tum"])
     assert (tmp_path / "synthetic.csv").is_file()  # nothing removed without --overwrite
     _score(world, tmp_path, ["tum"], overwrite=True)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "notes.txt",
-        "summary.json",
-        "table.md",
-        "tum.csv",
-    ]
+    kept = sorted(p.name for p in tmp_path.iterdir())
+    assert kept == ["notes.txt", "summary.json", "table.md", "tum.csv"]
     assert list(json.loads((tmp_path / "summary.json").read_text())["datasets"]) == ["tum"]
 
 

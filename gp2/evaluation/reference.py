@@ -105,7 +105,7 @@ def compare_lines(reference: Reference, results: Mapping[str, Mapping[str, Any]]
             f"diff {diff}"
         )
         if row["partial"]:
-            line += f"  (PARTIAL split: {scored_of_official(results[dataset])})"
+            line += f"  (partial split: {scored_of_official(results[dataset])})"
         lines.append(line)
     return lines
 

@@ -106,16 +106,16 @@ def eval_provenance(
 
 
 def eval_outputs(out: Path) -> list[Path]:
-    """What an evaluation (of gp2's file naming) left in ``out``."""
-    names = [SUMMARY_FILE, TABLE_FILE, REFERENCE_FILE, MANIFEST_DIR]
-    names += [f"{name}.csv" for name in PROTOCOLS]
-    return [out / name for name in names if (out / name).is_symlink() or (out / name).exists()]
+    """The results of gp2's file naming an evaluation left in ``out`` (not ``manifests/``: scans
+    that a run rewrites whenever it needs them, and never reads back)."""
+    names = [SUMMARY_FILE, TABLE_FILE, REFERENCE_FILE, *(f"{name}.csv" for name in PROTOCOLS)]
+    return [out / name for name in names if (out / name).is_symlink() or (out / name).is_file()]
 
 
 def claim_out_dir(out: Path, overwrite: bool = False) -> None:
     """Make ``out`` ready for a run: refuse a folder holding another evaluation's results
-    (``ValueError`` naming it and the flag) unless ``overwrite``, which removes those (and
-    nothing else) first."""
+    (``ValueError`` naming it and the flag) unless ``overwrite``, which removes those and the
+    scanned ``manifests/`` (and nothing else) first."""
     stale = eval_outputs(out)
     if stale and not overwrite:
         listed = ", ".join(path.name for path in stale[:MAX_LISTED])
@@ -124,11 +124,11 @@ def claim_out_dir(out: Path, overwrite: bool = False) -> None:
             f"--out {out} holds another evaluation's results ({listed}{more}): pass --overwrite "
             "to replace them, or choose another --out"
         )
-    for path in stale:
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        else:
+    if overwrite:
+        for path in stale:
             path.unlink()
+        if (out / MANIFEST_DIR).is_dir() and not (out / MANIFEST_DIR).is_symlink():
+            shutil.rmtree(out / MANIFEST_DIR)
     out.mkdir(parents=True, exist_ok=True)
 
 
