@@ -69,14 +69,13 @@ def world(tmp_path_factory):
     truths["synthetic"] = _synthetic_truth()
     out = base / "ckpt_out"
     flags = [arg for name, root in roots.items() for arg in ("--root", f"{name}={root}")]
-    done = run_script(
-        "eval", "--datasets", *DATASETS, *flags, "--allow-partial", "--short-side", "64",
-        "--synthetic-num", "2", "--synthetic-size", "64x96", "--checkpoint", checkpoint,
-        "--out", out, "--save-predictions", base / "pred", "--no-progress",
-    )  # fmt: skip
+    argv = ["eval", "--datasets", *DATASETS, *flags, "--allow-partial", "--no-progress",
+            "--synthetic-num", "2", "--synthetic-size", "64x96"]  # fmt: skip
+    done = run_script(*argv, "--checkpoint", checkpoint, "--short-side", "64", "--out", out,
+                      "--save-predictions", base / "pred")  # fmt: skip
     assert done.returncode == 0, done.stderr
     synthetic = {"dataset_options": {"synthetic": SYNTHETIC}}
-    return {"base": base, "truths": truths, "roots": roots, "out": out, "stdout": done.stdout,
+    return {"base": base, "truths": truths, "roots": roots, "out": out, "argv": argv,
             "checkpoint": checkpoint, "synthetic": synthetic}  # fmt: skip
 
 
@@ -109,13 +108,16 @@ def test_checkpoint_run_writes_summary_csv_and_table(world):
 
 
 def test_predictions_mode_reproduces_checkpoint_mode(world, tmp_path):
-    summary = evaluate(tmp_path, DATASETS, world["roots"], predictions=world["base"] / "pred",
-                       space="log_depth", **world["synthetic"])  # fmt: skip
+    # As a user types it, like the checkpoint run: the same process setup (threads), so that
+    # the reductions run in the same order and the numbers agree to the last bit.
+    done = run_script(*world["argv"], "--predictions", world["base"] / "pred", "--space",
+                      "log_depth", "--out", tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
     # A saved .npz holds the log depth and the network's disparity (resized in disparity, the
     # official pred.exp() path) at the GT size, so every column replays exactly.
     for name in DATASETS:
         assert _csv(tmp_path / f"{name}.csv") == _csv(world["out"] / f"{name}.csv"), name
-    assert summary["datasets"] == _datasets(world["out"]) == _datasets(tmp_path)
+    assert _datasets(tmp_path) == _datasets(world["out"])
 
 
 def test_scaled_ground_truth_at_dataset_resolution_scores_zero(world, tmp_path):
@@ -239,9 +241,15 @@ def test_evaluate_model_api_matches_the_cli_and_restores_train_mode(world):
 def test_model_and_weights_mode_scores_like_the_checkpoint(world, tmp_path):
     state = torch.load(world["checkpoint"], weights_only=True)["model"]
     torch.save(state, tmp_path / "bare_state.pt")
-    model = load_eval_model(model_name="tiny_lrn", weights=tmp_path / "bare_state.pt")
-    run = EvalRun(("synthetic",), tmp_path / "out", progress=False, **world["synthetic"])
-    run_evaluation(run, PredictionSource(model, short_side=64))
-    assert _csv(tmp_path / "out" / "synthetic.csv") == _csv(world["out"] / "synthetic.csv")
+    models = {
+        "weights": load_eval_model(model_name="tiny_lrn", weights=tmp_path / "bare_state.pt"),
+        "checkpoint": load_eval_model(world["checkpoint"]),
+    }
+    for mode, model in models.items():
+        run = EvalRun(("synthetic",), tmp_path / mode, progress=False, **world["synthetic"])
+        run_evaluation(run, PredictionSource(model, short_side=64))
+    assert _csv(tmp_path / "weights" / "synthetic.csv") == _csv(
+        tmp_path / "checkpoint" / "synthetic.csv"
+    )
     with pytest.raises(ValueError, match="do not fit model 'small_lrn'"):
         load_eval_model(model_name="small_lrn", weights=tmp_path / "bare_state.pt")
