@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from gp2.evaluation import ALIGNMENTS
-from gp2.evaluation.report import markdown_table, read_summary, write_text
+from gp2.evaluation.report import read_summary, results_table, write_text
 
 
 def parse_result(item: str) -> tuple[str, Path]:
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         if name in results:
             raise ValueError(f"two results are named {name!r}; name them with NAME=PATH")
         results[name] = read_summary(path)
-    table = markdown_table(results, alignment=args.alignment)
+    table = results_table(results, alignment=args.alignment)
     if args.out is not None:
         write_text(args.out, table)
     print(table, end="")

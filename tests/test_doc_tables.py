@@ -58,4 +58,3 @@ def test_the_evaluation_results_table_is_written_by_the_one_markdown_table():
     table = report.results_table(results, alignment="uts")
     assert table == markdown_table(["method", "nyu δ>1.25", "rank"],
                                    [["gp2", "0.100", "1.00"], ["other", "–", "–"]])  # fmt: skip
-    assert report.markdown_table is report.results_table  # the old name, for its callers

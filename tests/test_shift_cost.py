@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from gp2.data.synthetic import render_scene
-from gp2.evaluation.metrics import delta1_err, scale_fit_errors, shift_cost
+from gp2.evaluation.metrics import METRICS, scale_fit_errors, shift_cost
 from gp2.evaluation.scoring import log_median_shift
 
 SEEDS = range(8)
@@ -37,7 +37,7 @@ def _scale_only_delta(disparity_pred, disparity_gt, mask) -> torch.Tensor:
     log_depth = -torch.log(torch.where(mask, disparity_pred, 1.0))
     depth_gt = torch.where(mask, 1.0 / torch.where(mask, disparity_gt, 1.0), 0.0)
     aligned = log_depth + log_median_shift(log_depth, depth_gt, mask).view(-1, 1, 1, 1)
-    return delta1_err(torch.exp(aligned), depth_gt, mask)
+    return METRICS.get("delta1_err")(torch.exp(aligned), depth_gt, mask)
 
 
 def test_a_prediction_proportional_to_the_truth_costs_nothing(rooms):
