@@ -68,7 +68,7 @@ def test_plan_runs_covers_every_method_and_the_domain_shift():
 def _cell(delta, std=0.0, shift=None, n=3):
     metrics = {"delta1_err": {"mean": delta, "std": std, "n": n}}
     if shift is not None:
-        metrics["disparity_shift_err"] = {"mean": shift, "std": 0.0, "n": n}
+        metrics["shift_cost"] = {"mean": shift, "std": 0.0, "n": n}
     return {"metrics": {"all": metrics}}
 
 

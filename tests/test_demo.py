@@ -40,12 +40,12 @@ def test_parallel_runs_equal_sequential_runs_and_write_the_results_json(tmp_path
     for label in parallel:  # separate processes, same seeds: the same numbers to the bit
         assert parallel[label]["metrics"] == sequential[label]["metrics"]
     table = json.loads((tmp_path / "par" / "demo_results.json").read_text())
-    keys = {"uts_delta1_err", "affine_delta1_err", "disparity_shift_err", "right_angle_err_deg"}
+    keys = {"uts_delta1_err", "affine_delta1_err", "shift_cost", "right_angle_err_deg"}
     assert set(table) == {"gp2", "utss_only"}
     assert all(set(row) == keys | {"seconds"} and row["seconds"] > 0 for row in table.values())
     first = parallel["gp2"]["metrics"]["synthetic_test"]
     assert table["gp2"]["uts_delta1_err"] == first["scale"]["delta1_err"]
-    assert table["gp2"]["disparity_shift_err"] == first["extra"]["disparity_shift_err"]
+    assert table["gp2"]["shift_cost"] == first["extra"]["shift_cost"]
     text = format_results(parallel, demo)
     assert text.count("synthetic_test") == 2 and text.count("PASS") + text.count("FAIL") == 3
 
@@ -54,9 +54,9 @@ def _table(gp2_delta, affine, gp2_shift, utss_delta, utss_shift):
     row = dict(right_angle_err_deg=1.0, seconds=1.0)
     return {
         "gp2": dict(row, uts_delta1_err=gp2_delta, affine_delta1_err=affine,
-                    disparity_shift_err=gp2_shift),
+                    shift_cost=gp2_shift),
         "utss_only": dict(row, uts_delta1_err=utss_delta, affine_delta1_err=affine,
-                          disparity_shift_err=utss_shift),
+                          shift_cost=utss_shift),
     }  # fmt: skip
 
 

@@ -1,4 +1,5 @@
-"""The geometry metrics of issue #12: the relative disparity shift and the right-angle error."""
+"""The right-angle error: a geometry metric the scale-only alignment keeps (the shift cost has
+tests/test_shift_cost.py)."""
 
 import math
 
@@ -7,54 +8,7 @@ import pytest
 import torch
 
 from gp2.data import build_dataset
-from gp2.evaluation.metrics import disparity_shift_error
 from gp2.evaluation.planarity import right_angle_error
-
-# --- disparity_shift_err -------------------------------------------------------------------------
-
-
-def _disparity(seed=0, shape=(2, 1, 20, 30)):
-    g = torch.Generator().manual_seed(seed)
-    depth = 0.5 + 6 * torch.rand(shape, generator=g, dtype=torch.float64)
-    mask = torch.rand(shape, generator=g) > 0.2
-    return 1.0 / depth, mask
-
-
-def _lower_median(values: np.ndarray) -> float:
-    return float(np.sort(values)[(len(values) - 1) // 2])
-
-
-def test_shift_error_is_zero_for_a_geometry_preserving_prediction():
-    disparity_gt, mask = _disparity()
-    # From the GT through log depth in float32, as a perfect log-depth model would predict.
-    log_depth = torch.log(1.0 / disparity_gt).float()
-    prediction = torch.exp(-log_depth) * 4.2
-    err = disparity_shift_error(prediction, disparity_gt.float(), mask)
-    assert err.shape == (2,) and float(err.abs().max()) < 1e-7  # measured ~1e-8
-
-
-def test_shift_error_ignores_the_prediction_scale_and_is_linear_in_the_shift():
-    disparity_gt, mask = _disparity(1)
-    shifted = disparity_gt + 0.05
-    base = disparity_shift_error(shifted, disparity_gt, mask)
-    for k in (0.01, 3.0, 250.0):
-        assert torch.allclose(disparity_shift_error(k * shifted, disparity_gt, mask), base, 1e-10)
-    double = disparity_shift_error(disparity_gt + 0.10, disparity_gt, mask)
-    assert torch.allclose(double / base, torch.full((2,), 2.0, dtype=torch.float64), rtol=1e-9)
-    # The value: |c| / median(D*) over the valid pixels of each image (lower median).
-    for i in range(2):
-        median = _lower_median(disparity_gt[i][mask[i]].numpy())
-        assert float(base[i]) == pytest.approx(0.05 / median, rel=1e-9)
-    # Pixels outside the mask never count, whatever they hold.
-    dirty = torch.where(mask, shifted, torch.full_like(shifted, float("nan")))
-    assert torch.allclose(disparity_shift_error(dirty, disparity_gt, mask), base, rtol=1e-12)
-
-
-def test_shift_error_is_nan_where_the_fit_is_degenerate():
-    disparity_gt = torch.full((1, 1, 8, 8), 0.25)
-    mask = torch.ones_like(disparity_gt, dtype=torch.bool)
-    assert math.isnan(float(disparity_shift_error(disparity_gt + 0.1, disparity_gt, mask)[0]))
-
 
 # --- scale_right_angle_err_deg -------------------------------------------------------------------
 

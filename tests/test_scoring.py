@@ -110,15 +110,17 @@ def test_served_frame_map_is_resized_uncropped_then_cropped():
     assert torch.equal(frame_prediction(exact, "depth", sample, Frame.SERVED)[0, 0], exact)
 
 
-def test_row_holds_the_shift_error_of_an_affine_disparity():
+def test_row_holds_the_shift_cost_of_an_affine_disparity():
     sample = prepare_sample(_scene(), get_protocol("tum"))
     row = score_prediction(
         3.0 * (1 / sample["target"] + 0.2), "disparity", sample, get_protocol("tum")
     )
+    # The shift explains the whole error, so the cost is the scale-only RMS relative error:
+    # with r = (D* + 0.2) / D*, E_s = sqrt(1 - mean(r)^2 / mean(r^2)), and E_st = 0.
     valid = sample["mask"] & (sample["target"] < 10)
-    disparity = (1 / sample["target"])[valid].double().sort().values
-    median = float(disparity[(len(disparity) - 1) // 2])
-    assert row["disparity_shift_err"] == pytest.approx(0.2 / median, rel=1e-5)
+    ratio = (1 / sample["target"][valid].double() + 0.2) * sample["target"][valid].double()
+    expected = float(torch.sqrt(1 - ratio.mean() ** 2 / (ratio**2).mean()))
+    assert row["shift_cost"] == pytest.approx(expected, rel=1e-4)
     assert row["scale_shift_rel"] == pytest.approx(0, abs=1e-5)
     assert row["scale_right_angle_err_deg"] is None  # no plane ids
 
@@ -141,7 +143,7 @@ def test_row_hooks_add_columns_and_their_means_reach_the_summary():
     assert (
         summary["extra"]["maybe"] is None and summary["extra"]["scale_right_angle_err_deg"] is None
     )
-    assert summary["extra"]["disparity_shift_err"] == pytest.approx(0, abs=1e-6)
+    assert summary["extra"]["shift_cost"] == pytest.approx(0, abs=1e-6)
     assert summary["scale"]["rel"] == pytest.approx(0, abs=1e-6)
     with pytest.raises(ValueError, match="scale_rel"):
         evaluate_predictions(
@@ -193,7 +195,7 @@ def test_evaluate_model_with_a_planarity_hook_matches_the_per_sample_path():
         assert row["scale_normal_err_deg"] == planes["normal_err_deg"]
         assert row["scale_right_angle_err_deg"] is not None
     assert set(result["extra"]) == {
-        "disparity_shift_err",
+        "shift_cost",
         "scale_right_angle_err_deg",
         "scale_planarity",
         "scale_normal_err_deg",

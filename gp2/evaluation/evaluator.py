@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any, Literal
 from typing import Protocol as TypingProtocol
 
+import numpy as np
 import torch
 from torch import Tensor
 from tqdm import tqdm
@@ -41,6 +42,7 @@ from gp2.evaluation.protocols import GroundTruth, Protocol, protocol_for
 from gp2.evaluation.scoring import (
     ALIGNMENTS,
     DEFAULT_ALIGNMENT,
+    MEDIAN_COLUMNS,
     RowHook,
     align_framed,
     frame_prediction,
@@ -77,19 +79,28 @@ def summarize(rows: list[dict[str, Any]], protocol: Protocol, space: str) -> dic
     """``{"scale": {metric: mean}, "scale_shift": {...}, "extra": {column: mean}, ...}`` from
     per-sample rows: means over the images with more than ``MIN_VALID_PIXELS`` valid pixels.
     ``extra`` holds every other numeric column (the built-in geometry metrics, the row hooks'),
-    averaged over the images where it is not None; a mean over no image is None."""
+    averaged over the images where it is not None (the median for ``MEDIAN_COLUMNS``); a mean
+    over no image is None."""
     counts = [row["num_valid"] for row in rows]
     columns = alignment_columns(protocol)
     summary: dict[str, Any] = {a.value: {} for a in ALIGNMENTS}
     for column, (section, name) in columns.items():
         summary[section][name] = mean_over_images([r[column] for r in rows], counts)
     others = [k for k in (rows[0] if rows else {}) if k not in columns and k not in ROW_KEYS]
-    summary["extra"] = {key: _mean_present(rows, key) for key in others}
+    summary["extra"] = {
+        key: (_median_present if key in MEDIAN_COLUMNS else _mean_present)(rows, key)
+        for key in others
+    }
     summary["num_samples"] = len(rows)
     summary["num_scored"] = sum(1 for r in rows if r["num_valid"] > MIN_VALID_PIXELS)
     summary["default_alignment"] = DEFAULT_ALIGNMENT[PredictionSpace(space)].value
     summary["headline"] = protocol.headline
     return summary
+
+
+def _median_present(rows: list[dict[str, Any]], key: str) -> float | None:
+    values = [r[key] for r in rows if r[key] is not None and r["num_valid"] > MIN_VALID_PIXELS]
+    return float(np.median(values)) if values else None
 
 
 def _mean_present(rows: list[dict[str, Any]], key: str) -> float | None:

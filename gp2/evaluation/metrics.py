@@ -10,8 +10,9 @@ with ``max(d/d*, d*/d) > 1.25`` (an error rate, lower is better), as the officia
 Datasets are summarised by :func:`mean_over_images`: the mean of the per-image values over the
 images with more than ``MIN_VALID_PIXELS`` valid pixels.
 
-:func:`disparity_shift_error` takes disparities instead (it measures the prediction before any
-alignment), so it is not in the ``METRICS`` registry of depth metrics.
+:func:`scale_fit_errors` and :func:`shift_cost` take disparities instead (they measure the
+prediction before any alignment), so they are not in the ``METRICS`` registry of depth metrics;
+datasets summarise the shift cost by its median over images.
 """
 
 from __future__ import annotations
@@ -24,10 +25,8 @@ import torch
 from torch import Tensor
 
 from gp2.geometry import (
-    align_scale_shift_lstsq,
     check_map_and_mask,
     masked_mean,
-    masked_median,
     num_valid,
 )
 from gp2.registry import METRICS
@@ -178,29 +177,6 @@ def point_rel(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> Tensor:
     norm_gt = torch.where(mask[:, 0], points_gt.nan_to_num().norm(dim=-1), 0.0)[:, None]
     valid = valid & (norm_gt > 0)
     return masked_mean(distance / torch.where(valid, norm_gt, 1.0), valid)
-
-
-def disparity_shift_error(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
-    """How far the prediction is from geometry-preserving: its disparity shift, relative, ``[B]``.
-
-    Per image, over ``mask`` (and finite values), the least-squares fit
-    ``D_pred ~ s * D* + t`` of the predicted disparity to the true one gives
-
-        ``err = |t| / (|s| * median(D*))``.
-
-    A prediction ``D_pred = k * (D* + c)`` gets ``s = k``, ``t = k * c``, so ``err =
-    |c| / median(D*)``: 0 for a geometry-preserving prediction (disparity proportional to the
-    truth), independent of the prediction's scale ``k``, linear in the shift ``c``. NaN where the
-    fit is degenerate (``s = 0``: a constant true disparity or fewer than two pixels). Computed
-    in float64; both maps ``[B,1,H,W]``, ``mask`` bool of that shape.
-    """
-    check_map_and_mask(disparity_pred, mask, "disparity_pred")
-    check_map_and_mask(disparity_gt, mask, "disparity_gt")
-    valid = mask & disparity_pred.isfinite() & disparity_gt.isfinite()
-    pred, gt = disparity_pred.double(), disparity_gt.double()
-    scale, shift = align_scale_shift_lstsq(gt, pred, valid)
-    relative = shift.abs() / (scale.abs() * masked_median(gt, valid))
-    return torch.where(scale != 0, relative, torch.full_like(relative, math.nan))
 
 
 def depth_metrics(

@@ -6,7 +6,7 @@ resolution, in the space the caller declares, framing its :class:`~gp2.evaluatio
 Files live at ``DIR/<dataset>/<id>.{npz,npy,pfm,png}``. :class:`PredictionWriter` writes what
 the evaluator scored, at the cropped GT size, as ``.npz``: ``prediction`` (float32, the
 evaluation's space) and ``disparity`` (float32, the network's disparity resized in disparity, which
-the scale-and-shift scores and ``disparity_shift_err`` are fitted to: no single map in another
+the scale-and-shift scores and ``shift_cost`` are fitted to: no single map in another
 space can carry it), so that :func:`file_predictor` reproduces every column of a run exactly.
 A one-map file (``.npy``/``.pfm``/``.png``, or an ``.npz`` without ``disparity``: another
 method's output, or a gp2 run saved before the ``.npz``) is scored from that map alone, its
@@ -197,7 +197,7 @@ def file_predictor(directory: str | Path, dataset: str) -> Predictor:
 
 ONE_MAP_WARNING = (
     "{folder}: prediction files with one map and no disparity: their scale_shift columns and "
-    "disparity_shift_err use the map's own disparity (right for another method's map; for a gp2 "
+    "shift_cost use the map's own disparity (right for another method's map; for a gp2 "
     "log-depth map saved before .npz, only close to the run's own scores)"
 )
 

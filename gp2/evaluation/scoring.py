@@ -14,7 +14,7 @@ The path, in order, each step once:
    (``Alignment.SCALE``: median scale in log depth; ``Alignment.SCALE_SHIFT``: least-squares
    scale and shift in disparity), giving a :class:`ScoredSample`;
 4. :func:`score_aligned`: depth (and point) metrics per alignment, then the row hooks: the
-   built-in geometry metrics (``disparity_shift_err``, ``scale_right_angle_err_deg``) and any
+   built-in geometry metrics (``shift_cost``, ``scale_right_angle_err_deg``) and any
    the caller adds. A hook maps a :class:`ScoredSample` to more columns of the row, so that an
    experiment adds e.g. planarity without a loop of its own.
 """
@@ -36,8 +36,8 @@ from torch import Tensor
 from gp2.evaluation.metrics import (
     POINT_METRICS,
     depth_metrics,
-    disparity_shift_error,
     ordinal_errors,
+    shift_cost,
 )
 from gp2.evaluation.planarity import planarity_error, right_angle_error
 from gp2.evaluation.protocols import (
@@ -355,12 +355,17 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def disparity_shift_row(scored: ScoredSample) -> dict[str, float | None]:
-    """``disparity_shift_err`` (:func:`gp2.evaluation.metrics.disparity_shift_error`) of the
-    prediction's own disparity against the true one, on the valid pixels."""
+# Columns summarised by their median over images, not their mean: costs with a heavy tail.
+MEDIAN_COLUMNS = ("shift_cost",)
+
+
+def shift_cost_row(scored: ScoredSample) -> dict[str, float | None]:
+    """``shift_cost`` (:func:`gp2.evaluation.metrics.shift_cost`) of the prediction's own
+    disparity against the true one, on the valid pixels: what the unknown disparity shift
+    costs it, 0 for a geometry-preserving prediction. Summarised as a median over images."""
     disparity_gt = depth_to_disparity(scored.depth_gt, scored.valid)
-    value = disparity_shift_error(scored.disparity, disparity_gt, scored.valid)[0]
-    return {"disparity_shift_err": _finite_or_none(float(value))}
+    value = shift_cost(scored.disparity, disparity_gt, scored.valid)[0]
+    return {"shift_cost": _finite_or_none(float(value))}
 
 
 def right_angle_row(scored: ScoredSample) -> dict[str, float | None]:
@@ -402,7 +407,7 @@ def planarity_row(scored: ScoredSample) -> dict[str, float | None]:
 
 
 # Computed for every sample (None where the sample lacks what a metric needs).
-BUILTIN_ROW_HOOKS: tuple[RowHook, ...] = (disparity_shift_row, right_angle_row)
+BUILTIN_ROW_HOOKS: tuple[RowHook, ...] = (shift_cost_row, right_angle_row)
 
 
 def _point_values(

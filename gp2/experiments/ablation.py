@@ -22,13 +22,13 @@ from gp2.data import build_dataset
 from gp2.engine.trainer import Trainer
 from gp2.errors import TrainingError
 from gp2.evaluation import evaluate_model
-from gp2.evaluation.metrics import mean_over_images
+from gp2.evaluation.metrics import MIN_VALID_PIXELS, mean_over_images
 from gp2.evaluation.planarity import planarity_error
 from gp2.evaluation.plot import line_plot
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
 from gp2.evaluation.protocols import protocol_for
 from gp2.evaluation.report import side_by_side, write_png
-from gp2.evaluation.scoring import ScoredSample
+from gp2.evaluation.scoring import MEDIAN_COLUMNS, ScoredSample
 from gp2.experiments.parallel import spawn_pool
 from gp2.fileio import write_json
 from gp2.models import load_model
@@ -187,12 +187,16 @@ def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
     ``delta1_err`` is what the unknown disparity shift costs."""
     columns = {metric: f"{Alignment.SCALE.value}_{metric}" for metric in REPORTED}
     columns["structure_delta1_err"] = f"{Alignment.SCALE_SHIFT.value}_delta1_err"
-    columns["disparity_shift_err"] = "disparity_shift_err"
+    columns["shift_cost"] = "shift_cost"
     columns["right_angle_err_deg"] = "scale_right_angle_err_deg"
     summary = {}
     for name, column in columns.items():
         pairs = [(r[column], r["num_valid"]) for r in rows if r.get(column) is not None]
-        summary[name] = mean_over_images([v for v, _ in pairs], [n for _, n in pairs])
+        if column in MEDIAN_COLUMNS:
+            scored = [v for v, n in pairs if n > MIN_VALID_PIXELS]
+            summary[name] = float(np.median(scored)) if scored else None
+        else:
+            summary[name] = mean_over_images([v for v, _ in pairs], [n for _, n in pairs])
     summary["num_samples"] = len(rows)
     return summary
 
@@ -345,8 +349,8 @@ def claim_checks(
         return _stat(results, name, split, metric)
 
     gp2_20, uts_100, delta_utss = stat("gp2_r0.2"), stat("uts_only_r1"), stat("utss_only")
-    shift_gp2 = stat("gp2_r0.2", "disparity_shift_err")
-    shift_utss = stat("utss_only", "disparity_shift_err")
+    shift_gp2 = stat("gp2_r0.2", "shift_cost")
+    shift_utss = stat("utss_only", "shift_cost")
     wins = {r: (stat(f"gp2_r{r:g}"), stat(f"uts_only_r{r:g}")) for r in ratios if r < 1.0}
     uts_curve = [stat(f"uts_only_r{r:g}") for r in ratios]
     # (claim, passed, detail, the numbers it rests on): a check missing a run is left out.
@@ -358,7 +362,7 @@ def claim_checks(
             [gp2_20[0], uts_100[0]],
         ),
         (
-            "UTSS-only has at least 5x the disparity-shift error of GP² at 20 % UTS",
+            "UTSS-only has at least 5x the shift cost of GP² at 20 % UTS",
             shift_utss[0] >= 5 * shift_gp2[0],
             f"{_pm(shift_utss)} vs 5 x {_pm(shift_gp2)} = {5 * shift_gp2[0]:.4f}; "
             f"delta1 ratio {delta_utss[0] / gp2_20[0]:.2f}x",
@@ -527,7 +531,7 @@ def run_ablation(
 
 def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:
     """The results table (mean ± std over seeds, every test set) and the PASS/FAIL lines."""
-    shown = (*REPORTED, "structure_delta1_err", "disparity_shift_err", "right_angle_err_deg")
+    shown = (*REPORTED, "structure_delta1_err", "shift_cost", "right_angle_err_deg")
     lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:18]:>19}" for m in shown)]
     for name, result in results.items():
         for set_name, metrics in result["metrics"].items():

@@ -30,14 +30,14 @@ COLUMNS = (
     (Alignment.SCALE.value, "delta1_err"),
     (Alignment.SCALE.value, "rel"),
     (Alignment.SCALE_SHIFT.value, "delta1_err"),
-    ("extra", "disparity_shift_err"),
+    ("extra", "shift_cost"),
     ("extra", "scale_right_angle_err_deg"),
 )
 # demo_results.json names (the issue's schema) of the table's metrics.
 RESULT_KEYS = {
     "uts_delta1_err": (Alignment.SCALE.value, "delta1_err"),
     "affine_delta1_err": (Alignment.SCALE_SHIFT.value, "delta1_err"),
-    "disparity_shift_err": ("extra", "disparity_shift_err"),
+    "shift_cost": ("extra", "shift_cost"),
     "right_angle_err_deg": ("extra", "scale_right_angle_err_deg"),
 }
 
@@ -55,7 +55,7 @@ class DemoConfig:
     max_affine_delta1_err: float | None = None
     """Target: the main run's scale-and-shift (structure) delta1 error is at most this."""
     min_shift_err_ratio: float | None = None
-    """Target: each baseline's disparity-shift error is at least this many times the main run's."""
+    """Target: each baseline's shift cost is at least this many times the main run's."""
     seed_spread: str | None = None
     """A results JSON of the UTS-ratio ablation (``docs/results/*.json``): its per-cell seed
     std of the scale-only delta1 error tells whether the demo's gap exceeds seed noise."""
@@ -139,7 +139,7 @@ def _float(value: Any) -> float:
 
 
 def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """``{run: {uts_delta1_err, affine_delta1_err, disparity_shift_err, right_angle_err_deg,
+    """``{run: {uts_delta1_err, affine_delta1_err, shift_cost, right_angle_err_deg,
     seconds}}`` on the first eval set (the schema of ``demo_results.json``)."""
     out = {}
     for label, summary in results.items():
@@ -154,10 +154,11 @@ def format_results(results: dict[str, dict[str, Any]], demo: DemoConfig | None =
 
     Scale-only columns measure geometry up to scale; the scale-and-shift delta1 beside them
     measures structure alone, so the gap between the two is what the unknown disparity shift
-    costs; the disparity-shift error measures that shift directly (0 = geometry preserved)."""
+    costs; the shift cost measures the part of the scale-only error a shift removes (median
+    over images; 0 = geometry preserved)."""
     lines = [
         "lower is better; scale = scale-only alignment (geometry up to scale), scale_shift = "
-        "scale and shift in disparity (structure only), shift = disparity-shift error, "
+        "scale and shift in disparity (structure only), shift = shift cost (median), "
         "angle = right-angle error (deg):"
     ]
     titles = ["scale delta1", "scale rel", "scale_shift delta1", "shift", "angle"]
@@ -196,11 +197,10 @@ def target_checks(table: dict[str, dict[str, float]], demo: DemoConfig) -> list[
         )
     for other in baselines:
         if demo.min_shift_err_ratio is not None:
-            ratio = table[other]["disparity_shift_err"] / table[main]["disparity_shift_err"]
+            ratio = table[other]["shift_cost"] / table[main]["shift_cost"]
             check(
                 ratio >= demo.min_shift_err_ratio,
-                f"{other} disparity-shift err is {ratio:.2f}x {main}'s "
-                f"(>= {demo.min_shift_err_ratio}x)",
+                f"{other} shift cost is {ratio:.2f}x {main}'s (>= {demo.min_shift_err_ratio}x)",
             )
         lines.append(seed_spread_note(table, main, other, seed_stds(demo)))
     return [line for line in lines if line]
