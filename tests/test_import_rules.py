@@ -1,11 +1,11 @@
 """The layering of gp2 (docs/design.md §8), read from the source with ``ast``, never imported.
 
 - The library never imports ``scripts/``: scripts are thin command lines over the library.
-- The core (losses, models, data, geometry, evaluation, structures, fileio, registry, tables)
-  never imports the training engine, the experiment runners or the benchmarks, so a researcher
-  can take a loss or an adapter without the trainer.
-- The benchmarks (``gp2.bench``) sit above the core and the engine and import no experiment
-  (the docs' table filler in ``gp2.experiments.doc_tables`` imports them, not the reverse).
+- Every room (a top-level module or package of gp2) sits on a floor of :data:`FLOORS`, and
+  imports only rooms on lower floors: no arrow runs back up or sideways. So the core (data,
+  losses, models, evaluation) never imports the training engine, the benchmarks or the
+  experiments, and a researcher can take a loss or an adapter without the trainer.
+- No module imports, through any chain, a module that imports it back: no circle.
 
 Every ``import`` statement counts, at module top or inside a function.
 """
@@ -13,14 +13,25 @@ Every ``import`` statement counts, at module top or inside a function.
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "gp2"
-CORE = ("gp2.losses", "gp2.models", "gp2.data", "gp2.geometry", "gp2.evaluation",
-        "gp2.structures", "gp2.fileio", "gp2.registry", "gp2.tables")  # fmt: skip
-UPPER = ("gp2.engine", "gp2.experiments", "gp2.bench")
+# Lowest first; rooms on one floor do not import each other.
+FLOORS: tuple[tuple[str, ...], ...] = (
+    ("errors",),
+    ("registry", "structures", "fileio", "paths", "provenance", "geometry", "cli"),
+    ("tables",),
+    ("config",),
+    ("data", "losses", "models"),
+    ("evaluation",),
+    ("engine",),
+    ("bench",),
+    ("experiments",),
+)
+FLOOR = {room: level for level, rooms in enumerate(FLOORS) for room in rooms}
 # Violations other branches are removing; each must still fail here (strict xfail).
 KNOWN_VIOLATIONS: dict[str, str] = {}
 
@@ -86,15 +97,72 @@ def test_no_library_module_imports_scripts(path):
     assert not bad, f"{module_name(path)} imports {bad}; move that code into gp2/"
 
 
-@pytest.mark.parametrize("path", [_case(p) for p in MODULES if within(module_name(p), CORE)])
-def test_core_modules_do_not_import_the_engine_or_the_experiments(path):
-    bad = sorted(m for m in imports_of(path) if within(m, UPPER))
-    assert not bad, f"{module_name(path)} (core) imports {bad}"
+def room(module: str) -> str:
+    """``gp2.data.adapters.nyu`` -> ``data``; ``gp2.errors`` -> ``errors``."""
+    return module.split(".")[1] if module.count(".") else module
 
 
-@pytest.mark.parametrize(
-    "path", [_case(p) for p in MODULES if within(module_name(p), ("gp2.bench",))]
-)
-def test_the_benchmarks_do_not_import_the_experiments(path):
-    bad = sorted(m for m in imports_of(path) if within(m, ("gp2.experiments",)))
-    assert not bad, f"{module_name(path)} (a benchmark) imports {bad}"
+def test_every_room_has_a_floor():
+    rooms = {room(module_name(p)) for p in MODULES if module_name(p) != "gp2"}
+    assert rooms == set(FLOOR), f"add {sorted(rooms - set(FLOOR))} to FLOORS, or remove "
+    f"{sorted(set(FLOOR) - rooms)}"
+
+
+@pytest.mark.parametrize("path", [_case(p) for p in MODULES if module_name(p) != "gp2"])
+def test_a_room_imports_only_rooms_on_lower_floors(path):
+    own = room(module_name(path))
+    targets = {room(m) for m in imports_of(path) if within(m, ("gp2",)) and m != "gp2"}
+    bad = sorted(t for t in targets - {own} if FLOOR.get(t, -1) >= FLOOR[own])
+    assert not bad, f"{module_name(path)} ({own}, floor {FLOOR[own]}) imports {bad}"
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """``{module: the gp2 modules it imports}``. ``from package import submodule`` depends on
+    the submodule only: the package's ``__init__`` is being imported already, as for any
+    submodule."""
+    names = {module_name(p) for p in MODULES}
+    graph = {}
+    for path in MODULES:
+        found = imports_of(path)
+        packages = {m for m in found if any(other.startswith(m + ".") for other in found)}
+        kept = {m for m in found if m in names and m not in packages}
+        kept |= {m for m in packages if m in names and not _only_submodules(path, m, names)}
+        graph[module_name(path)] = kept - {module_name(path)}
+    return graph
+
+
+def _only_submodules(path: Path, package: str, names: set[str]) -> bool:
+    """Every ``from package import ...`` of the file names submodules of ``package``."""
+    imported = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import) and any(a.name == package for a in node.names):
+            return False
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == package:
+            imported += [f"{package}.{alias.name}" for alias in node.names]
+    return all(name in names for name in imported)
+
+
+def test_no_module_imports_a_module_that_imports_it_back():
+    graph = _module_graph()
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(node: str, path: list[str]) -> list[str] | None:
+        state[node] = 1
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt) :] + [nxt] if nxt in path else [node, nxt]
+            if nxt not in state and (cycle := visit(nxt, [*path, nxt])):
+                return cycle
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state and (cycle := visit(start, [start])):
+            pytest.fail("import circle: " + " -> ".join(cycle))
+
+
+def test_the_circle_check_finds_a_planted_circle(monkeypatch):
+    graph = {"gp2.a": {"gp2.b"}, "gp2.b": {"gp2.c"}, "gp2.c": {"gp2.a"}}
+    monkeypatch.setattr(sys.modules[__name__], "_module_graph", lambda: graph)
+    with pytest.raises(pytest.fail.Exception, match=r"gp2.a -> gp2.b -> gp2.c -> gp2.a"):
+        test_no_module_imports_a_module_that_imports_it_back()

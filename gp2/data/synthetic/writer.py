@@ -32,7 +32,8 @@ from tqdm import tqdm
 
 from gp2.data.io import write_image_rgb, write_pfm, write_png_uint16
 from gp2.data.manifest import OWN_MANIFEST_FOLDER, write_manifest
-from gp2.data.synthetic import KINDS, SceneConfig, render_scene, render_stereo, scene_config
+from gp2.data.synthetic.render import render_scene, render_stereo
+from gp2.data.synthetic.scenes import KINDS, SceneConfig, scene_config
 from gp2.fileio import write_text_atomic
 
 COLUMNS = ("id", "seed", "kind", "image", "depth", "intrinsics", "normals", "plane_id", "right")
