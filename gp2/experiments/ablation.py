@@ -7,6 +7,7 @@ the pieces, so tests and other experiments can plan, score and check runs withou
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import math
 import time
@@ -15,28 +16,39 @@ from typing import Any
 
 import cv2
 import numpy as np
+import torch
 from torch.utils.data import Dataset
 
+from gp2.bench.machine import machine
 from gp2.config import Config, from_dict, load_config, to_dict
 from gp2.data import build_dataset
 from gp2.engine.trainer import Trainer
-from gp2.errors import TrainingError
+from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation import evaluate_model
-from gp2.evaluation.metrics import MIN_VALID_PIXELS, mean_over_images
-from gp2.evaluation.planarity import planarity_error
+from gp2.evaluation.metrics import METRICS, MIN_VALID_PIXELS, mean_over_images
 from gp2.evaluation.plot import line_plot
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
 from gp2.evaluation.protocols import protocol_for
 from gp2.evaluation.report import side_by_side, write_png
-from gp2.evaluation.scoring import MEDIAN_COLUMNS, ScoredSample
+from gp2.evaluation.scoring import MEDIAN_COLUMNS, ScoredSample, planarity_row
 from gp2.experiments.parallel import spawn_pool
+from gp2.experiments.sealed import (
+    DEVELOPMENT_SPLIT,
+    SEALED_SPLIT,
+    split_spec,
+    utc_now,
+)
+from gp2.experiments.sealed import provenance as sealed_provenance
 from gp2.fileio import write_json
 from gp2.models import load_model
 from gp2.structures import Alignment, Sample
 
 BASE_CONFIG = "ablation_synthetic_uts_ratio"
+CLAIM = "ablation"  # its record in docs/results/sealed_splits.json
 # point_rel is left out: with the true intrinsics it equals rel exactly.
 REPORTED = ("delta1_err", "rel", "point_rmse", "planarity", "normal_err_deg")
+# Summarised by their median over images too (the slope of a nearly flat room is noisy).
+MEDIAN_EXTRA = ("log_slope",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,20 +155,26 @@ def run_config(
     return from_dict(tree)
 
 
-def planarity_hook(scored: ScoredSample) -> dict[str, float | None]:
-    """Row hook: planarity and normal error of the scale-aligned prediction's true planes
-    (``scale_planarity``, ``scale_normal_err_deg``); None where the sample has no plane ids."""
-    sample = scored.sample
-    if "plane_id" not in sample:
-        return {"scale_planarity": None, "scale_normal_err_deg": None}
-    planes = planarity_error(
-        scored.aligned[Alignment.SCALE][0, 0],
-        sample["intrinsics"],
-        sample["plane_id"][0],
-        scored.valid[0, 0],
-        sample.get("normals"),
-    )
-    return {f"scale_{key}": value for key, value in planes.items()}
+def power_law_row(scored: ScoredSample) -> dict[str, float | None]:
+    """Row hook: the depth-range distortion of a prediction. ``log_slope`` is the least-squares
+    slope k of ``log depth_pred`` on ``log depth_gt`` over the valid pixels (1 = range kept,
+    < 1 = compressed, > 1 = stretched; the scale-only alignment leaves it unchanged);
+    ``power_delta1_err`` is the delta1 error after the best power law ``depth_gt ~ c *
+    depth_pred^a`` (least squares in log depth): what the error would be if only the range
+    were wrong. None with fewer than 3 valid pixels or a flat true depth."""
+    valid = scored.valid
+    log_gt = torch.log(scored.depth_gt[valid].double())
+    log_pred = torch.log(scored.aligned[Alignment.SCALE][valid].double())
+    if log_gt.numel() < 3 or float(log_gt.var()) <= 1e-12:
+        return {"log_slope": None, "power_delta1_err": None}
+    x, y = log_gt - log_gt.mean(), log_pred - log_pred.mean()
+    slope = float((x * y).sum() / (x * x).sum())
+    spread = float((y * y).sum())
+    gain = float((x * y).sum()) / spread if spread > 0 else 0.0
+    aligned = torch.ones_like(scored.depth_gt)
+    aligned[valid] = torch.exp(gain * y + log_gt.mean()).to(aligned.dtype)
+    delta = float(METRICS.get("delta1_err")(aligned, scored.depth_gt, valid)[0])
+    return {"log_slope": slope, "power_delta1_err": delta}
 
 
 def evaluate_run(run_dir: Path, test_sets: dict[str, Dataset], short_side: int) -> dict[str, Any]:
@@ -174,11 +192,20 @@ def evaluate_run(run_dir: Path, test_sets: dict[str, Dataset], short_side: int) 
             progress=False,
             short_side=short_side,
             return_rows=True,
-            row_hooks=[planarity_hook],
+            row_hooks=[planarity_row, power_law_row],
         )
         rows_by_set[set_name] = result["rows"]
+    # Per-image scores beside the checkpoint, for paired per-scene comparisons later.
+    per_image = {name: [_kept(row) for row in rows] for name, rows in rows_by_set.items()}
+    write_json(run_dir / "scores.json", per_image)
     rows_by_set["all"] = [row for rows in rows_by_set.values() for row in rows]
     return {name: summarize_rows(rows) for name, rows in rows_by_set.items()}
+
+
+def _kept(row: dict[str, Any]) -> dict[str, Any]:
+    keep = ("id", "num_valid", "scale_delta1_err", "scale_shift_delta1_err", "shift_cost",
+            "log_slope", "power_delta1_err", "scale_right_angle_err_deg")  # fmt: skip
+    return {key: row.get(key) for key in keep}
 
 
 def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
@@ -189,10 +216,12 @@ def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
     columns["structure_delta1_err"] = f"{Alignment.SCALE_SHIFT.value}_delta1_err"
     columns["shift_cost"] = "shift_cost"
     columns["right_angle_err_deg"] = "scale_right_angle_err_deg"
+    columns["log_slope"] = "log_slope"
+    columns["power_delta1_err"] = "power_delta1_err"
     summary = {}
     for name, column in columns.items():
         pairs = [(r[column], r["num_valid"]) for r in rows if r.get(column) is not None]
-        if column in MEDIAN_COLUMNS:
+        if column in MEDIAN_COLUMNS or column in MEDIAN_EXTRA:
             scored = [v for v, n in pairs if n > MIN_VALID_PIXELS]
             summary[name] = float(np.median(scored)) if scored else None
         else:
@@ -216,6 +245,7 @@ def train_and_score(
         result = json.loads(result_path.read_text())
         if rescore:
             result["metrics"] = evaluate_run(run_dir, test_sets, short_side)
+            result.setdefault("scored_utc", []).append(utc_now())
             write_json(result_path, result)
         return result
     start = time.perf_counter()
@@ -231,6 +261,7 @@ def train_and_score(
         "samples_per_s": fit["samples_per_s"],
         "metrics": evaluate_run(run_dir, test_sets, short_side),
         "seconds": time.perf_counter() - start,
+        "scored_utc": [utc_now()],
     }
     write_json(result_path, result)
     return result
@@ -305,6 +336,7 @@ def cell_summary(spec: RunSpec, seeds: list[dict]) -> dict[str, Any]:
         "name": spec.name, "method": spec.method, "ratio": spec.ratio,
         "seeds": [r["seed"] for r in seeds], "steps": seeds[0]["steps"],
         "seconds": [r.get("seconds") for r in seeds], "metrics": metrics,
+        "scored_utc": [(r.get("scored_utc") or [None])[0] for r in seeds],
     }  # fmt: skip
 
 
@@ -474,29 +506,50 @@ class Data:
     mixed: dict[str, Any] | None  # the domain-shift UTSS set (indoor + outdoor), if any
     test_specs: dict[str, dict[str, Any]]  # name -> dataset entry, built where it is used
     synthetic: bool
+    split: str = DEVELOPMENT_SPLIT  # what the test sets are: val, or the sealed test splits
 
     @property
     def test_sets(self) -> dict[str, Dataset]:
         return {name: build_eval_set(entry) for name, entry in self.test_specs.items()}
 
 
-def synthetic_data(budget: Budget) -> Data:
+# Development scores on val with these base seeds (indoor, outdoor); final claims on the sealed
+# test splits of docs/results/sealed_splits.json.
+VAL_SEEDS = {"indoor": 1, "outdoor": 2}
+SEALED_TEST_SPLITS = {"indoor": "rooms_indoor", "outdoor": "rooms_outdoor"}
+
+
+def synthetic_data(budget: Budget, split: str = DEVELOPMENT_SPLIT) -> Data:
     """Procedural scenes with disjoint seeds: indoor training scenes, an indoor + outdoor UTSS
-    set for the domain shift, and indoor and outdoor test scenes."""
+    set for the domain shift, and indoor and outdoor scenes to score on: split ``val``
+    (development) or the sealed ``test`` splits (final claims; the budget must score them
+    whole, as they were sealed)."""
     n_train, n_test = budget.num_train, budget.num_test
     train = synthetic_entry(budget, "train", n_train, 0, ("indoor",))
     mixed = synthetic_entry(budget, "train", n_train, 3, ("indoor", "outdoor"))
-    tests = {
-        kind: synthetic_entry(budget, "test", n_test, 1 + i, (kind,))
-        for i, kind in enumerate(("indoor", "outdoor"))
-    }
-    return Data(train, mixed if budget.domain_shift else None, tests, True)
+    if split not in (DEVELOPMENT_SPLIT, SEALED_SPLIT):
+        raise ConfigError(f"--split must be {DEVELOPMENT_SPLIT} or {SEALED_SPLIT}, got {split!r}")
+    tests = {}
+    for kind in ("indoor", "outdoor"):
+        seed = VAL_SEEDS[kind]
+        if split == SEALED_SPLIT:
+            spec = split_spec(SEALED_TEST_SPLITS[kind])
+            asked = {"num": n_test, "size": list(budget.size), "preset": budget.preset}
+            if any(spec[key] != value for key, value in asked.items()):
+                raise ConfigError(
+                    f"the sealed test split {SEALED_TEST_SPLITS[kind]} is {spec['num']} scenes "
+                    f"at {spec['size']} ({spec['preset']}), this budget asks {asked}: score "
+                    f"other budgets on --split {DEVELOPMENT_SPLIT}"
+                )
+            seed = spec["seed"]
+        tests[kind] = synthetic_entry(budget, split, n_test, seed, (kind,))
+    return Data(train, mixed if budget.domain_shift else None, tests, True, split)
 
 
 def dataset_data(train: str, train_root: str | None, test: str, test_root: str | None) -> Data:
     """A real training set (e.g. NYU raw) and its test split."""
     tests = {test: {"name": test, "split": "test", "root": test_root, "options": {}}}
-    return Data({"name": train, "root": train_root}, None, tests, False)
+    return Data({"name": train, "root": train_root}, None, tests, False, "test")
 
 
 def run_ablation(
@@ -504,6 +557,7 @@ def run_ablation(
 ) -> str:
     """The whole ablation into ``out`` (results.json, uts_ratio.png, point clouds); returns
     the report :func:`format_report` prints. ``options`` as in :func:`train_all`."""
+    invocation = {"started_utc": utc_now(), "start": time.perf_counter()}
     results = train_all(
         plan_runs(budget, data.train, data.mixed), data, out, budget, model, **options
     )
@@ -514,6 +568,9 @@ def run_ablation(
         "budget": dataclasses.asdict(budget),
         "model": model,
         "primary_test_set": primary,
+        "evaluation": evaluation_record(data, results),
+        "machine": machine(),
+        "wall": wall_record(out, invocation),
         "cells": results,
         "checks": checks,
     }
@@ -527,6 +584,32 @@ def run_ablation(
             out / "pointclouds", chosen, data.test_sets["indoor"], pictures, min(budget.size)
         )
     return format_report(results, checks, primary)
+
+
+def evaluation_record(data: Data, results: dict[str, dict]) -> dict[str, Any]:
+    """Which split scored the runs; for the sealed test splits, their seeds, the frozen commit
+    and when they were first scored (the earliest scoring of any run)."""
+    record: dict[str, Any] = {"split": data.split, "test_sets": data.test_specs}
+    if data.synthetic and data.split == SEALED_SPLIT:
+        times = [t for cell in results.values() for t in cell.get("scored_utc", []) if t]
+        record["sealed"] = sealed_provenance(CLAIM, times)
+    return record
+
+
+def wall_record(out: Path, invocation: dict[str, Any]) -> dict[str, Any]:
+    """This invocation appended to ``out/invocations.json``, and the span from the first
+    invocation's start to now: the wall time of the whole ablation, resumes included."""
+    path = out / "invocations.json"
+    history = json.loads(path.read_text()) if path.is_file() else []
+    seconds = time.perf_counter() - invocation["start"]
+    history.append({"started_utc": invocation["started_utc"], "seconds": round(seconds, 1)})
+    write_json(path, history)
+    first = datetime.datetime.fromisoformat(history[0]["started_utc"])
+    now = datetime.datetime.now(datetime.timezone.utc)
+    return {
+        "first_started_utc": history[0]["started_utc"], "finished_utc": utc_now(),
+        "span_s": round((now - first).total_seconds(), 1), "invocations": history,
+    }  # fmt: skip
 
 
 def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:

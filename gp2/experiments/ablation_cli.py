@@ -16,6 +16,7 @@ from gp2.experiments.ablation import (
     run_ablation,
     synthetic_data,
 )
+from gp2.experiments.sealed import DEVELOPMENT_SPLIT, SEALED_SPLIT
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -37,6 +38,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-domain-shift", action="store_true")
     parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
     parser.add_argument("--rescore", action="store_true", help="re-score finished runs")
+    parser.add_argument(
+        "--split",
+        choices=(DEVELOPMENT_SPLIT, SEALED_SPLIT),
+        help="synthetic scenes to score on: val (development) or the sealed test splits of "
+        "docs/results/sealed_splits.json (final claims; default budget only). Default: test "
+        "for the default budget, val for --quick",
+    )
     parser.add_argument("--train-dataset", default="synthetic")
     parser.add_argument("--train-root", help="root of --train-dataset (not for synthetic)")
     parser.add_argument("--test-dataset", help="evaluation dataset (default: synthetic test)")
@@ -69,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     budget = budget_from_args(args)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.train_dataset == "synthetic":
-        data = synthetic_data(budget)
+        split = args.split or (DEVELOPMENT_SPLIT if args.quick else SEALED_SPLIT)
+        data = synthetic_data(budget, split)
     else:
         data = dataset_data(args.train_dataset, args.train_root, args.test_dataset, args.test_root)
     report = run_ablation(
