@@ -1,12 +1,13 @@
-# The embedded default: GP² against UTSS-only on procedural rooms (no download), on a 2-core CPU.
-# A regime where the model learns room structure within minutes (issue #12, docs/results.md
-# "frontier"): unet_small (0.88 M, ReLU decoder, full-resolution skip) at 32x32, 10 000 simple
-# indoor scenes rendered once into memory, 2500 steps x 12 (the default ablation's budget, so
-# its seed spread applies; ~6.5 min on the slower 2-core VM, an AMD EPYC at ~120 ms per step per
-# run), AdamW 3e-3, warm-up + cosine.
+# The embedded default: GP² against UTSS-only and a UTS-only reference on procedural rooms (no
+# download), on a 2-core CPU. A regime where the model learns room structure within minutes
+# (docs/results.md, "the frontier"): unet_small (0.88 M, ReLU decoder, full-resolution skip) at
+# 32x32, 10 000 simple indoor scenes rendered once into memory, 2500 steps x 12 (the default
+# ablation's budget, so its seed spread applies), AdamW 3e-3, warm-up + cosine.
 # Each scene is served as UTS (depth x unknown scale, 20 %) or UTSS (disparity a/d + b with
-# unknown a, b, 80 %). The UTSS-only baseline trains the same way (only the loss changes), in a
-# second process beside the first (one core each), and both are scored on 100 held-out scenes.
+# unknown a, b, 80 %). The UTSS-only baseline trains the same way (only the loss changes); the
+# UTS-only reference trains on the same scenes all served as UTS (the ablation's uts_only_r1).
+# The three train side by side on the two cores; each is validated on 100 val rooms at the
+# end, then scored on the 100 rooms of the sealed test split, where the checks are made.
 #   python scripts/train.py --config demo_synthetic
 _base_: [base/default.yaml]
 model:
@@ -48,21 +49,24 @@ train:
   keep_last: 1
 eval:
   short_side: 32
-  sets:
+  sets:                           # in-training validation: split val (development scenes)
     - name: synthetic
-      split: test
+      split: val
       protocol: synthetic
       options:
         num: 100
         size: [32, 32]
-        seed: 0
+        seed: 1
         kinds: [indoor]
         preset: simple
 demo:
   compare: [utss_only]
-  parallel: true                  # both runs at once, one core each
-  max_scale_delta1_err: 0.08      # issue #12's targets, checked as PASS/FAIL lines
+  reference: uts_only             # the same scenes, every one served as UTS
+  parallel: true                  # the three runs at once on the two cores
+  test: rooms_indoor              # the sealed test split (docs/results/sealed_splits.json)
+  max_scale_delta1_err: 0.08      # the absolute targets, checked as PASS/FAIL lines
   max_affine_delta1_err: 0.05
-  min_shift_err_ratio: 5.0
-  seed_spread: docs/results/ablation.json   # the default ablation (same recipe); none until it is run
-  seed_cells: {gp2: gp2_r0.2, utss_only: utss_only}
+  max_shift_cost_ratio_to_reference: 1.25
+  min_shift_cost_ratio: 4.0
+  seed_spread: docs/results/ablation.json   # the default ablation (same recipe, same test split)
+  seed_cells: {gp2: gp2_r0.2, utss_only: utss_only, uts_only: uts_only_r1}

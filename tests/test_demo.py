@@ -1,4 +1,5 @@
-"""The demo experiment: parallel runs equal sequential ones, its JSON schema, its checks."""
+"""The demo experiment: its three runs (parallel equal to sequential), the UTS-only reference's
+data, the sealed test table and its JSON, and each check on its threshold."""
 
 from __future__ import annotations
 
@@ -6,12 +7,15 @@ import json
 
 import pytest
 
+import gp2.experiments.sealed as sealed
+from gp2.data import build_dataset
 from gp2.experiments.demo import (
     DemoConfig,
     format_results,
     load_experiment,
+    run_configs,
     run_experiment,
-    seed_spread_note,
+    seed_spread_checks,
     target_checks,
 )
 
@@ -22,7 +26,32 @@ TINY = [
     "train.progress=false",
     "data.train.0.options.num=24",
     "eval.sets.0.options.num=3",
+    "demo.test=tiny",
 ]
+# A stand-in for docs/results/sealed_splits.json: the tests never score the real sealed scenes.
+TINY_SEALED = {
+    "splits": {
+        "tiny": {
+            "dataset": "synthetic",
+            "split": "val",
+            "seed": 7,
+            "num": 4,
+            "size": [32, 32],
+            "kinds": ["indoor"],
+            "preset": "simple",
+            "claims": ["demo"],
+        },
+    },  # fmt: skip
+    "claims": {"demo": {"frozen_commit": "f" * 40, "splits": ["tiny"]}},
+}
+
+
+@pytest.fixture
+def tiny_sealed(tmp_path, monkeypatch):
+    path = tmp_path / "sealed_splits.json"
+    path.write_text(json.dumps(TINY_SEALED))
+    monkeypatch.setattr(sealed, "SEALED_FILE", path)
+    return path
 
 
 def _run(tmp_path, parallel: bool):
@@ -33,46 +62,114 @@ def _run(tmp_path, parallel: bool):
     return cfg, demo, run_experiment(cfg, demo)
 
 
-def test_parallel_runs_equal_sequential_runs_and_write_the_results_json(tmp_path):
+def test_three_runs_in_parallel_equal_sequential_runs_and_the_json_holds_the_sealed_table(
+    tmp_path, tiny_sealed
+):
     *_, sequential = _run(tmp_path / "seq", parallel=False)
     cfg, demo, parallel = _run(tmp_path / "par", parallel=True)
-    assert list(parallel) == ["gp2", "utss_only"]
+    assert list(parallel) == ["gp2", "utss_only", "uts_only"]
     for label in parallel:  # separate processes, same seeds: the same numbers to the bit
         assert parallel[label]["metrics"] == sequential[label]["metrics"]
-    table = json.loads((tmp_path / "par" / "demo_results.json").read_text())
+        assert parallel[label]["test_metrics"] == sequential[label]["test_metrics"]
+        assert list(parallel[label]["test_metrics"]) == ["test:tiny"]
+        assert parallel[label]["test_metrics"]["test:tiny"]["num_samples"] == 4
+    record = json.loads((tmp_path / "par" / "demo_results.json").read_text())
     keys = {"uts_delta1_err", "affine_delta1_err", "shift_cost", "right_angle_err_deg"}
-    assert set(table) == {"gp2", "utss_only"}
-    assert all(set(row) == keys | {"seconds"} and row["seconds"] > 0 for row in table.values())
-    first = parallel["gp2"]["metrics"]["synthetic_test"]
-    assert table["gp2"]["uts_delta1_err"] == first["scale"]["delta1_err"]
-    assert table["gp2"]["shift_cost"] == first["extra"]["shift_cost"]
+    assert set(record["runs"]) == {"gp2", "utss_only", "uts_only"}
+    assert all(set(row) == keys | {"seconds"} and row["seconds"] > 0
+               for row in record["runs"].values())  # fmt: skip
+    # The table is the sealed split's (4 scenes), not the in-training validation's (3).
+    sealed_gp2 = parallel["gp2"]["test_metrics"]["test:tiny"]
+    assert record["runs"]["gp2"]["shift_cost"] == sealed_gp2["extra"]["shift_cost"]
+    assert record["runs"]["gp2"]["uts_delta1_err"] == sealed_gp2["scale"]["delta1_err"]
+    val_gp2 = parallel["gp2"]["metrics"]["synthetic_val"]
+    assert record["runs"]["gp2"]["uts_delta1_err"] != val_gp2["scale"]["delta1_err"]
+    evaluation = record["evaluation"]
+    assert evaluation["table_split"] == "test:tiny"
+    assert evaluation["validation_sets"][0]["split"] == "val"
+    assert evaluation["sealed"]["splits"]["tiny"]["seed"] == 7
+    assert evaluation["sealed"]["frozen_commit"] == "f" * 40
+    assert evaluation["sealed"]["first_scored_utc"].endswith("+00:00")
+    assert record["machine"]["cpu"] and record["wall_time_s"] > 0
     text = format_results(parallel, demo)
-    assert text.count("synthetic_test") == 2 and text.count("PASS") + text.count("FAIL") == 3
+    assert text == record["printed"]
+    assert text.count("synthetic_val") == 3 and text.count("test:tiny") == 3
+    # 2 absolute targets, the reference ratio, the UTSS-only ratio, the 2 seed-spread lines.
+    assert text.count("\nPASS") + text.count("\nFAIL") == 6, text
 
 
-def _table(gp2_delta, affine, gp2_shift, utss_delta, utss_shift):
-    row = dict(right_angle_err_deg=1.0, seconds=1.0)
-    return {
-        "gp2": dict(row, uts_delta1_err=gp2_delta, affine_delta1_err=affine,
-                    shift_cost=gp2_shift),
-        "utss_only": dict(row, uts_delta1_err=utss_delta, affine_delta1_err=affine,
-                          shift_cost=utss_shift),
-    }  # fmt: skip
+def test_the_reference_run_trains_on_the_same_scenes_all_served_as_uts():
+    cfg, demo = load_experiment("demo_synthetic", ["data.train.0.options.num=40"])
+    configs = run_configs(cfg, demo)
+    reference, main = configs["uts_only"], configs["gp2"]
+    assert reference.loss.name == "uts_only" and reference.train.run_dir.endswith("uts_only")
+
+    def build(run_cfg):
+        spec = run_cfg.data.train[0]
+        return build_dataset(spec.name, None, "train", **spec.options)
+
+    ref_set, main_set = build(reference), build(main)
+    assert len(ref_set) == len(main_set) == 40
+    assert all(s == "uts" for s in ref_set.supervisions)
+    assert sum(s == "uts" for s in main_set.supervisions) == 8  # 20 % of the same scenes
+    assert ref_set.dataset.rows == main_set.dataset.rows
 
 
-def test_target_checks_pass_and_fail_on_their_thresholds():
-    demo = DemoConfig(max_scale_delta1_err=0.08, max_affine_delta1_err=0.05, min_shift_err_ratio=5)
-    lines = target_checks(_table(0.08, 0.051, 0.1, 0.3, 0.5), demo)
-    assert [line.split(":")[0] for line in lines] == ["PASS", "FAIL", "PASS"]
-    assert "5.00x" in lines[2]
-    assert target_checks(_table(0.0801, 0.05, 0.1, 0.3, 0.4999), demo)[0].startswith("FAIL")
-    assert target_checks(_table(0.0801, 0.05, 0.1, 0.3, 0.4999), demo)[2].startswith("FAIL")
+def _table(gp2=(0.1, 0.05, 0.1), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1)):
+    """``{run: row}`` from (scale-only delta1, scale_shift delta1, shift cost) per run."""
+
+    def row(values):
+        delta, affine, shift = values
+        return dict(uts_delta1_err=delta, affine_delta1_err=affine, shift_cost=shift,
+                    right_angle_err_deg=1.0, seconds=1.0)  # fmt: skip
+
+    return {"gp2": row(gp2), "utss_only": row(utss), "uts_only": row(uts)}
 
 
-@pytest.mark.parametrize(("gap", "verdict"), [(0.1, "beyond"), (0.09, "within")])
-def test_seed_spread_note_uses_two_standard_errors_of_a_difference(gap, verdict):
-    # std 0.03 and 0.04 per run: a difference of two single runs has std 0.05; 2 SE = 0.1.
-    table = _table(0.1, 0.05, 0.1, 0.1 + gap + 1e-9 * (verdict == "beyond"), 0.5)
-    note = seed_spread_note(table, "gp2", "utss_only", {"gp2": 0.03, "utss_only": 0.04})
-    assert f"is {verdict} 2x the seed spread" in note and "(0.0500" in note
-    assert seed_spread_note(table, "gp2", "utss_only", {}) == ""
+DEMO = DemoConfig(
+    reference="uts_only",
+    max_scale_delta1_err=0.08,
+    max_affine_delta1_err=0.05,
+    max_shift_cost_ratio_to_reference=1.25,
+    min_shift_cost_ratio=4.0,
+)
+
+
+def _verdicts(table) -> list[str]:
+    return [line.split(":")[0] for line in target_checks(table, DEMO)]
+
+
+def test_each_target_passes_on_its_threshold_and_fails_just_beyond_it():
+    # On every threshold: 0.08, 0.05, gp2 = 1.25 x the reference, utss_only = 4 x gp2.
+    edge = _table(gp2=(0.08, 0.05, 0.125), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1))
+    assert _verdicts(edge) == ["PASS", "PASS", "PASS", "PASS", "SKIP"]
+    assert "1.25 x uts_only's 0.1000 = 0.1250" in target_checks(edge, DEMO)[2]
+    beyond = _table(gp2=(0.0801, 0.0501, 0.1251), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1))
+    assert _verdicts(beyond) == ["FAIL", "FAIL", "FAIL", "FAIL", "SKIP"]
+    # The reference is never compared as a baseline of the main run.
+    assert not any("uts_only shift cost is" in line for line in target_checks(edge, DEMO))
+
+
+def test_a_main_run_with_no_shift_cost_does_not_divide_by_zero():
+    lines = target_checks(_table(gp2=(0.1, 0.05, 0.0), uts=(0.1, 0.05, 0.0)), DEMO)
+    assert lines[2].startswith("PASS") and lines[3].startswith("PASS") and "infx" in lines[3]
+
+
+STDS = {"gp2": {"uts_delta1_err": 0.03, "affine_delta1_err": 0.003},
+        "utss_only": {"uts_delta1_err": 0.04, "affine_delta1_err": 0.004}}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("gap", "affine_gap", "verdicts"),
+    [(0.1001, 0.0099, ["PASS", "PASS"]), (0.0999, 0.0101, ["FAIL", "FAIL"])],
+)
+def test_the_seed_spread_checks_use_two_standard_deviations_of_a_difference(
+    gap, affine_gap, verdicts
+):
+    # std 0.03 and 0.04 per run: a difference of two single runs has std 0.05, twice it 0.1;
+    # for the structure, std 0.003 and 0.004: twice the difference's std is 0.01.
+    table = _table(gp2=(0.1, 0.05, 0.1), utss=(0.1 + gap, 0.05 + affine_gap, 0.5))
+    lines = seed_spread_checks(table, "gp2", "utss_only", STDS)
+    assert [line.split(":")[0] for line in lines] == verdicts
+    assert "(0.1000" in lines[0] and "(0.0100" in lines[1]
+    assert seed_spread_checks(table, "gp2", "utss_only", {})[0].startswith("SKIP")

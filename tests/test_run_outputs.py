@@ -61,11 +61,11 @@ def test_results_files_are_standard_json_with_null_for_metrics_that_do_not_apply
         "demo_synthetic",
         [f"train.run_dir={tmp_path / 'demo'}", "train.max_steps=2", "train.progress=false",
          "data.train.0.options.num=8", "eval.sets.0.options.num=2",
-         "eval.sets.0.options.geometry=false", "demo.parallel=false"],
+         "eval.sets.0.options.geometry=false", "demo.parallel=false", "demo.test=null"],
     )  # fmt: skip
     run_experiment(cfg, demo)
     table = _strict_json(tmp_path / "demo" / "demo_results.json")
-    assert table["gp2"]["right_angle_err_deg"] is None
+    assert table["runs"]["gp2"]["right_angle_err_deg"] is None
 
 
 def test_a_resume_says_from_which_step(tmp_path, capsys):

@@ -14,14 +14,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shlex
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
+from gp2.bench.machine import machine
 from gp2.config import Config, from_dict, load_tree, section_from_dict, with_overrides
+from gp2.data import build_dataset
 from gp2.engine.summary import format_summary as format_run_summaries
 from gp2.engine.trainer import Trainer
+from gp2.evaluation import evaluate_model
 from gp2.experiments.parallel import spawn_pool
+from gp2.experiments.sealed import provenance, split_spec, utc_now
 from gp2.fileio import write_json
+from gp2.models import load_model
 from gp2.structures import Alignment
 
 # (section, metric) columns of the table: scale-only geometry, structure alone (scale and shift
@@ -48,21 +56,34 @@ class DemoConfig:
 
     compare: tuple[str, ...] = ()
     """Loss names; each trains a baseline in run_dir/<loss> with only the loss changed."""
+    reference: str | None = None
+    """Loss of the reference run, in run_dir/<loss>: the same scenes, every one served as UTS
+    (``uts_ratio: 1`` on each training set), e.g. ``uts_only``: geometry-preserving by
+    construction, so its shift cost is what a model that keeps geometry scores."""
     parallel: bool = False
     """Train the runs at the same time, one process each."""
+    test: str | None = None
+    """A sealed test split of ``docs/results/sealed_splits.json`` (e.g. ``rooms_indoor``): each
+    run's last.pt is scored on it after training, and the checks read that table. None: the
+    checks read the last in-training validation (``eval.sets``, split val)."""
     max_scale_delta1_err: float | None = None
     """Target: the main run's scale-only delta1 error is at most this."""
     max_affine_delta1_err: float | None = None
     """Target: the main run's scale-and-shift (structure) delta1 error is at most this."""
-    min_shift_err_ratio: float | None = None
-    """Target: each baseline's shift cost is at least this many times the main run's."""
+    max_shift_cost_ratio_to_reference: float | None = None
+    """Target: the main run's shift cost is at most this many times the reference's."""
+    min_shift_cost_ratio: float | None = None
+    """Target: each ``compare`` baseline's shift cost is at least this many times the main
+    run's."""
     seed_spread: str | None = None
     """A results JSON of the UTS-ratio ablation (``docs/results/*.json``): its per-cell seed
-    std of the scale-only delta1 error tells whether the demo's gap exceeds seed noise."""
+    std tells whether the demo's scale-only gap exceeds seed noise and whether its structure
+    difference stays inside it."""
     seed_cells: dict[str, str] = dataclasses.field(default_factory=dict)
     """Run label -> the ablation cell whose seed std applies to it (e.g. gp2 -> gp2_r0.2)."""
 
 
+CLAIM = "demo"  # its record in docs/results/sealed_splits.json
 SECTION = "demo"
 
 
@@ -81,7 +102,8 @@ def load_experiment(
 
 def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
     """``{label: config}``: the main run, then one baseline per ``demo.compare`` loss (same
-    everything but the loss, in ``run_dir/<loss>``)."""
+    everything but the loss, in ``run_dir/<loss>``), then the reference run (every scene
+    served as UTS) when ``demo.reference`` names its loss."""
     configs = {cfg.loss.name: cfg}
     for loss_name in demo.compare:
         overrides = [
@@ -92,6 +114,16 @@ def run_configs(cfg: Config, demo: DemoConfig) -> dict[str, Config]:
         if demo.parallel:  # one progress bar on the console: the main run's
             overrides.append("train.progress=false")
         configs[loss_name] = with_overrides(cfg, overrides)
+    if demo.reference is not None:
+        overrides = [
+            f"loss.name={demo.reference}",
+            "loss.options={}",
+            f"train.run_dir={Path(cfg.train.run_dir) / demo.reference}",
+            *(f"data.train.{i}.options.uts_ratio=1.0" for i in range(len(cfg.data.train))),
+        ]
+        if demo.parallel:
+            overrides.append("train.progress=false")
+        configs[demo.reference] = with_overrides(cfg, overrides)
     return configs
 
 
@@ -103,7 +135,9 @@ def fit(cfg: Config) -> dict[str, Any]:
 def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     """Train the main run and every baseline; returns ``{run label: fit summary}`` and writes
     ``<run_dir>/demo_results.json`` when the runs were evaluated (and not all of them had
-    finished before: a finished run re-run changes nothing)."""
+    finished before: a finished run re-run changes nothing). With ``demo.test`` each finished
+    run is then scored on that sealed test split (``test_metrics`` in its summary)."""
+    start = time.perf_counter()
     configs = run_configs(cfg, demo)
     if demo.parallel and len(configs) > 1:
         with spawn_pool(len(configs)) as pool:
@@ -116,10 +150,50 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
             if results[label]["interrupted"]:
                 break
     rerun = all(r.get("finished_before") for r in results.values())
+    finished = not any(r.get("interrupted") for r in results.values())
+    scored_utc = None
+    if cfg.task.name == "depth" and demo.test is not None and finished:
+        scored_utc = utc_now()
+        for label, run_cfg in configs.items():
+            results[label]["test_metrics"] = score_on_sealed(run_cfg, demo.test)
     # The demo's schema holds depth metrics; other tasks' summaries print as they are.
-    if cfg.task.name == "depth" and all(r["metrics"] for r in results.values()) and not rerun:
-        write_json(Path(cfg.train.run_dir) / "demo_results.json", demo_results(results))
+    evaluated = all(r["metrics"] or r.get("test_metrics") for r in results.values())
+    if cfg.task.name == "depth" and evaluated and not rerun:
+        record = {
+            "runs": demo_results(results),
+            "evaluation": evaluation_record(cfg, demo, scored_utc),
+            "printed": format_results(results, demo),
+            "command": shlex.join(["python", *sys.argv]),
+            "wall_time_s": time.perf_counter() - start,
+            "machine": machine(),
+            "date": utc_now(),
+        }
+        write_json(Path(cfg.train.run_dir) / "demo_results.json", record)
     return results
+
+
+def score_on_sealed(cfg: Config, split_name: str) -> dict[str, dict[str, Any]]:
+    """``{"test:<split>": summary}``: the run's last.pt scored on the whole sealed split (its
+    scenes rendered from the spec in ``docs/results/sealed_splits.json``, with geometry)."""
+    spec = split_spec(split_name)
+    options = {key: spec[key] for key in ("num", "size", "seed", "kinds", "preset")}
+    dataset = build_dataset(spec["dataset"], None, spec["split"], geometry=True, **options)
+    model = load_model(Path(cfg.train.run_dir) / "last.pt")
+    summary = evaluate_model(
+        model, dataset, "synthetic", device="cpu", progress=False, short_side=cfg.eval.short_side
+    )
+    return {f"test:{split_name}": summary}
+
+
+def evaluation_record(cfg: Config, demo: DemoConfig, scored_utc: str | None) -> dict[str, Any]:
+    """What scored the table: the sealed test split (its seed, the frozen commit, when it was
+    first scored) or, without ``demo.test``, the in-training validation sets."""
+    validation = [{"name": s.name, "split": s.split, "options": s.options} for s in cfg.eval.sets]
+    record: dict[str, Any] = {"validation_sets": validation, "table_split": "val"}
+    if demo.test is not None:
+        record["table_split"] = f"test:{demo.test}"
+        record["sealed"] = provenance(CLAIM, [scored_utc] if scored_utc else [])
+    return record
 
 
 def format_summary(results: dict[str, dict[str, Any]], cfg: Config, demo: DemoConfig) -> str:
@@ -138,24 +212,33 @@ def _float(value: Any) -> float:
     return float("nan") if value is None else float(value)
 
 
+def _table_metrics(summary: dict[str, Any]) -> dict[str, Any]:
+    """The eval set the table's checks read: the sealed test split when scored, else the
+    first in-training validation set."""
+    return next(iter((summary.get("test_metrics") or summary["metrics"]).values()))
+
+
 def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
     """``{run: {uts_delta1_err, affine_delta1_err, shift_cost, right_angle_err_deg,
-    seconds}}`` on the first eval set (the schema of ``demo_results.json``)."""
+    seconds}}`` on the sealed test split when it was scored, else on the first eval set (the
+    ``runs`` of ``demo_results.json``)."""
     out = {}
     for label, summary in results.items():
-        first = next(iter(summary["metrics"].values()))
+        first = _table_metrics(summary)
         out[label] = {key: _value(first, *column) for key, column in RESULT_KEYS.items()}
         out[label]["seconds"] = _float(summary.get("seconds"))
     return out
 
 
 def format_results(results: dict[str, dict[str, Any]], demo: DemoConfig | None = None) -> str:
-    """The table (one row per run and eval set) and, with ``demo``, its target checks.
+    """The table (one row per run and eval set: the in-training validation, then the sealed
+    test split) and, with ``demo``, its target checks on the test split.
 
     Scale-only columns measure geometry up to scale; the scale-and-shift delta1 beside them
     measures structure alone, so the gap between the two is what the unknown disparity shift
     costs; the shift cost measures the part of the scale-only error a shift removes (median
-    over images; 0 = geometry preserved)."""
+    over images; 0 = geometry preserved, and 0 for a constant prediction too: read it beside
+    delta1 and the reference's)."""
     lines = [
         "lower is better; scale = scale-only alignment (geometry up to scale), scale_shift = "
         "scale and shift in disparity (structure only), shift = shift cost (median), "
@@ -163,73 +246,108 @@ def format_results(results: dict[str, dict[str, Any]], demo: DemoConfig | None =
     ]
     titles = ["scale delta1", "scale rel", "scale_shift delta1", "shift", "angle"]
     lines.append(
-        f"{'run':<12}{'eval set':<17}{'steps':>6}{'min':>6}" + "".join(f"{t:>19}" for t in titles)
+        f"{'run':<12}{'eval set':<19}{'steps':>6}{'min':>6}" + "".join(f"{t:>19}" for t in titles)
     )
     for label, summary in results.items():
         minutes = _float(summary.get("seconds")) / 60
-        for set_name, result in summary["metrics"].items():
+        sets = {**summary["metrics"], **summary.get("test_metrics", {})}
+        for set_name, result in sets.items():
             cells = "".join(f"{_value(result, *column):>19.4f}" for column in COLUMNS)
-            lines.append(f"{label:<12}{set_name:<17}{summary['step']:>6}{minutes:>6.1f}" + cells)
-    if demo is not None and all(r["metrics"] for r in results.values()):
+            lines.append(f"{label:<12}{set_name:<19}{summary['step']:>6}{minutes:>6.1f}" + cells)
+    if demo is not None and all(r["metrics"] or r.get("test_metrics") for r in results.values()):
+        where = "the sealed test split" if demo.test else "the validation set"
+        lines.append(f"checks on {where}:")
         lines += target_checks(demo_results(results), demo)
     return "\n".join(lines)
 
 
 def target_checks(table: dict[str, dict[str, float]], demo: DemoConfig) -> list[str]:
-    """PASS/FAIL lines for the demo's targets on its first eval set, and the seed-spread note."""
-    main, *baselines = table
+    """PASS/FAIL lines for the demo's targets: the absolute delta1 targets of the main run,
+    its shift cost against the reference's, each baseline's shift cost against the main run's,
+    and, with the ablation's seed spread, whether each scale-only gap exceeds it and each
+    structure difference stays inside it (SKIP without that file)."""
+    main = next(iter(table))
+    baselines = [label for label in table if label not in (main, demo.reference)]
     lines = []
 
     def check(ok: bool, text: str) -> None:
         lines.append(f"{'PASS' if ok else 'FAIL'}: {text}")
 
+    row = table[main]
     if demo.max_scale_delta1_err is not None:
-        value = table[main]["uts_delta1_err"]
+        value = row["uts_delta1_err"]
         check(
             value <= demo.max_scale_delta1_err,
             f"{main} scale-only delta1 err {value:.4f} <= {demo.max_scale_delta1_err}",
         )
     if demo.max_affine_delta1_err is not None:
-        value = table[main]["affine_delta1_err"]
+        value = row["affine_delta1_err"]
         check(
             value <= demo.max_affine_delta1_err,
             f"{main} scale_shift delta1 err {value:.4f} <= {demo.max_affine_delta1_err}",
         )
+    limit = demo.max_shift_cost_ratio_to_reference
+    if limit is not None and demo.reference in table:
+        ref = table[demo.reference]["shift_cost"]
+        check(
+            row["shift_cost"] <= limit * ref,
+            f"{main} shift cost {row['shift_cost']:.4f} <= {limit} x {demo.reference}'s "
+            f"{ref:.4f} = {limit * ref:.4f}",
+        )
+    stds = seed_stds(demo)
     for other in baselines:
-        if demo.min_shift_err_ratio is not None:
-            ratio = table[other]["shift_cost"] / table[main]["shift_cost"]
+        if demo.min_shift_cost_ratio is not None:
+            ratio = _ratio(table[other]["shift_cost"], row["shift_cost"])
             check(
-                ratio >= demo.min_shift_err_ratio,
-                f"{other} shift cost is {ratio:.2f}x {main}'s (>= {demo.min_shift_err_ratio}x)",
+                ratio >= demo.min_shift_cost_ratio,
+                f"{other} shift cost is {ratio:.2f}x {main}'s (>= {demo.min_shift_cost_ratio}x)",
             )
-        lines.append(seed_spread_note(table, main, other, seed_stds(demo)))
-    return [line for line in lines if line]
+        lines += seed_spread_checks(table, main, other, stds)
+    return lines
 
 
-def seed_stds(demo: DemoConfig) -> dict[str, float]:
-    """``{run label: seed std of the scale-only delta1 error}`` from ``demo.seed_spread`` (its
-    indoor test split); empty when no file is named or it does not exist yet."""
+def _ratio(value: float, base: float) -> float:
+    """``value / base``; inf for a positive value over a zero base (NaN for 0 / 0)."""
+    if base == 0:
+        return math.inf if value > 0 else math.nan
+    return value / base
+
+
+def seed_stds(demo: DemoConfig) -> dict[str, dict[str, float]]:
+    """``{run label: {table key: seed std}}`` of the scale-only and the structure delta1 error
+    from ``demo.seed_spread`` (its indoor test split); empty when no file is named or it does
+    not exist yet."""
     if demo.seed_spread is None or not Path(demo.seed_spread).is_file():
         return {}
     cells = json.loads(Path(demo.seed_spread).read_text(encoding="utf-8"))["cells"]
+    metrics = {"uts_delta1_err": "delta1_err", "affine_delta1_err": "structure_delta1_err"}
     return {
-        label: cells[cell]["metrics"]["indoor"]["delta1_err"]["std"]
+        label: {key: cells[cell]["metrics"]["indoor"][name]["std"] for key, name in metrics.items()}
         for label, cell in demo.seed_cells.items()
         if cell in cells
     }
 
 
-def seed_spread_note(
-    table: dict[str, dict[str, float]], main: str, other: str, seed_std: dict[str, float]
-) -> str:
-    """Whether the scale-only gap between two single runs exceeds 2 standard errors of their
-    difference, taken from the seed-to-seed std the ablation measured (empty without it)."""
-    if main not in seed_std or other not in seed_std:
-        return ""
-    gap = table[other]["uts_delta1_err"] - table[main]["uts_delta1_err"]
-    spread = math.hypot(seed_std[main], seed_std[other])  # std of a difference of two runs
-    verdict = "beyond" if abs(gap) > 2 * spread else "within"
-    return (
-        f"note: the scale-only gap {other} - {main} = {gap:+.4f} is {verdict} 2x the seed spread "
-        f"of a single-run difference ({spread:.4f}, from the ablation's per-seed std)"
-    )
+def seed_spread_checks(
+    table: dict[str, dict[str, float]], main: str, other: str, stds: dict[str, dict[str, float]]
+) -> list[str]:
+    """Two lines: the scale-only gap ``other - main`` must exceed twice the std of a difference
+    of two single runs (from the ablation's per-seed std), and the structure (scale_shift)
+    difference must stay inside twice its own; SKIP lines without the seed spread."""
+    if main not in stds or other not in stds:
+        return [f"SKIP: the gaps {other} - {main} against the seed spread (no ablation results)"]
+    lines = []
+    for key, name, beyond in (
+        ("uts_delta1_err", "scale-only", True),
+        ("affine_delta1_err", "structure (scale_shift)", False),
+    ):
+        gap = table[other][key] - table[main][key]
+        spread = math.hypot(stds[main][key], stds[other][key])  # std of a difference of two runs
+        outside = abs(gap) > 2 * spread
+        relation = "beyond" if beyond else "within"
+        lines.append(
+            f"{'PASS' if outside == beyond else 'FAIL'}: the {name} gap {other} - {main} = "
+            f"{gap:+.4f} is {relation} 2x the seed spread of a single-run difference "
+            f"({2 * spread:.4f}, from the ablation's per-seed std)"
+        )
+    return lines

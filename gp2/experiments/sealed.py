@@ -25,24 +25,28 @@ SEALED_SPLIT = "test"
 DEVELOPMENT_SPLIT = "val"
 
 
-def sealed_splits(path: Path = SEALED_FILE) -> dict[str, Any]:
-    """The committed file: ``{"splits": {name: spec}, "claims": {claim: record}}``."""
+def sealed_splits(path: Path | None = None) -> dict[str, Any]:
+    """The committed file (``path``, default :data:`SEALED_FILE`): ``{"splits": {name: spec},
+    "claims": {claim: record}}``."""
+    path = Path(path or SEALED_FILE)
     if not path.is_file():
         raise ConfigError(f"{path}: the sealed test splits file is missing; restore it from git")
     return json.loads(path.read_text(encoding="utf-8"))
 
 
-def claim_record(claim: str, path: Path = SEALED_FILE) -> dict[str, Any]:
+def claim_record(claim: str, path: Path | None = None) -> dict[str, Any]:
     """The record of ``claim`` (``frozen_commit``, ``splits``, ``headline``, ...)."""
+    path = Path(path or SEALED_FILE)
     claims = sealed_splits(path)["claims"]
     if claim not in claims:
         raise ConfigError(f"{path}: no sealed claim {claim!r}; known: {sorted(claims)}")
     return claims[claim]
 
 
-def split_spec(name: str, path: Path = SEALED_FILE) -> dict[str, Any]:
+def split_spec(name: str, path: Path | None = None) -> dict[str, Any]:
     """The sealed split ``name``: ``dataset``, ``split``, ``seed``, ``num``, ``size``, ``kinds``,
     ``preset``, and the claims scored on it."""
+    path = Path(path or SEALED_FILE)
     splits = sealed_splits(path)["splits"]
     if name not in splits:
         raise ConfigError(f"{path}: no sealed split {name!r}; known: {sorted(splits)}")
@@ -54,10 +58,11 @@ def utc_now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
-def provenance(claim: str, scored_utc: list[str], path: Path = SEALED_FILE) -> dict[str, Any]:
+def provenance(claim: str, scored_utc: list[str], path: Path | None = None) -> dict[str, Any]:
     """What a result JSON of ``claim`` records about its sealed splits: each split's spec
     (seed included), the commit the recipes were frozen at, the commit that sealed them, and
     ``first_scored_utc``, the earliest of ``scored_utc`` (the times its runs were scored)."""
+    path = Path(path or SEALED_FILE)
     record = claim_record(claim, path)
     return {
         "claim": claim,
