@@ -1,6 +1,6 @@
 # Train the LeReS point-cloud module (focal and shift recovery, docs/design.md §5) on procedural
 # scenes whose depth and intrinsics are exact (horizontal field of view 40-100°, indoor and
-# outdoor), on one CPU core (issue #16, docs/results.md §5: 4000 steps x 8 clouds).
+# outdoor), on one CPU core (docs/results.md §5: 4000 steps x 8 clouds).
 # Each step unprojects the TRUE depth of a batch with a perturbed focal (f x alpha) after a
 # perturbed shift (Delta in [-0.25, 0.8] in the official normalised units), both drawn per
 # sample as LeReS does; the PCM regresses alpha and Delta (L1; alpha's in log space, where an
@@ -14,6 +14,7 @@
 # objects whose angles the focal and the shift bend, at 1/50 of the official 448² resolution.
 #   python scripts/train.py --config pcm_synthetic
 #   python scripts/eval_pcm.py --run final=runs/pcm_synthetic/last.pt   # docs/results/pcm.json
+# (scored on the sealed test split pcm_scenes of docs/results/sealed_splits.json)
 # To add a UTS dataset's depth with its intrinsics (any adapter whose samples carry them), list
 # it beside the synthetic scenes with its root, as configs/pcm_nyu_raw.yaml does (NYU raw).
 _base_: [base/default.yaml]
@@ -66,7 +67,7 @@ eval:
   batch_size: 16
   sets:
     - name: synthetic
-      split: test
+      split: val                  # development scenes; the claims are scored on the sealed test
       protocol: synthetic         # unused by the pcm task, which scores focal and shift
       max_samples: 100
       options: {num: 100, size: [64, 64], seed: 0, geometry: false}

@@ -1,61 +1,50 @@
 """Score trained PCMs on held-out synthetic scenes; write ``docs/results/pcm.json``.
 
-    python scripts/eval_pcm.py --run pixels=runs/pcm_synthetic/last.pt \\
-        [--run voxels=runs/pcm_voxels/last.pt ...] [--compare pixels voxels ...] [--num 200]
-        [--size 64 64] [--out FILE]
+    python scripts/eval_pcm.py --run final=runs/pcm_synthetic/last.pt \\
+        [--run other=runs/pcm_other/last.pt ...] [--compare final other ...] [--split val]
 
-Every ``--run`` (a label and a ``task.name=pcm`` checkpoint) is scored on the same ``--num``
-scenes of the synthetic test split (``--split val``: the validation scenes, on which designs are
-chosen before the test split scores them), each perturbed from its own seed
-(``gp2.evaluation.pcm_eval``). The headline is ``--headline`` (default: the first ``--run``),
-named before scoring, so that it is never picked by its test score; each
-``--compare A B`` adds the paired comparison of two runs' focal errors over the same scenes (the
-sampling ablation of docs/results.md).
+Every ``--run`` (a label and a ``task.name=pcm`` checkpoint) is scored on the same scenes: by
+default the sealed test split ``pcm_scenes`` of docs/results/sealed_splits.json (the reported
+figures: 200 scenes at 64x64, scored whole), or ``--split val`` (``--num`` scenes from
+``--seed``: the validation scenes designs are chosen on), each perturbed from its own seed. The
+primary baseline is the constant focal (and shift) fitted on the headline run's training
+scenes; the 60° start is the second. The headline is ``--headline`` (default: the first
+``--run``), named before scoring; each ``--compare A B`` adds the paired comparison of two
+runs' focal errors over the same scenes (paired t, df, p). Logic: gp2/experiments/pcm_report.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import shlex
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 from gp2.cli import run
-from gp2.data import build_dataset
-from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset, paired_difference
+from gp2.experiments.pcm_report import held_out_scenes, pcm_report, report_lines
+from gp2.experiments.sealed import DEVELOPMENT_SPLIT, SEALED_SPLIT
 from gp2.fileio import write_json
-from gp2.models.pcm import load_pcm
 
 REPO = Path(__file__).resolve().parents[1]
-# The LeReS paper reports its focal accuracy as a figure; see docs/results.md "PCM".
-LERES_PUBLISHED = {
-    "source": "Yin et al., Learning to Recover 3D Scene Shape from a Single Image, CVPR 2021 "
-    "(LeReS), its focal-length comparison figure",
-    "what": "recovered focal on real images (2D-3D-S), compared with Hold-Geoffroy et al.'s "
-    "single-image calibration, as a curve over an error threshold",
-    "value": None,
-    "note": "the paper's full text could not be retrieved offline here, so no number is quoted; "
-    "it is reported as a curve, not as the mean relative error this table uses",
-}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=CKPT")
+    parser.add_argument("--split", choices=(SEALED_SPLIT, DEVELOPMENT_SPLIT), default="test",
+                        help="test: the sealed split; val: development scenes")  # fmt: skip
     parser.add_argument("--num", type=int, default=200, help="held-out scenes")
     parser.add_argument("--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"))
-    parser.add_argument("--seed", type=int, default=0, help="scene seed of the split")
-    parser.add_argument(
-        "--split", choices=("test", "val"), default="test",
-        help="held-out scenes: test (the reported figures) or val (to choose between designs)",
-    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="scene seed of --split val")
     parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (small clouds: more threads only contend)")  # fmt: skip
+    parser.add_argument("--fit-scenes", type=int, help="training scenes the constant is fit on "
+                        "(default: all of the headline run's)")  # fmt: skip
     parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("A", "B"))
     parser.add_argument("--headline", help="the run the table reports (default: the first --run)")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "pcm.json")
@@ -76,95 +65,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def run_record(path: Path) -> dict:
-    """What the checkpoint says about its training: steps, settings, wall time."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    config = state.get("config", {})
-    config_file = path.parent / "config.yaml"
-    wall = path.stat().st_mtime - config_file.stat().st_mtime if config_file.is_file() else None
-    return {
-        "checkpoint": str(path),
-        "steps": state.get("trainer", {}).get("step"),
-        "model": state.get("model_config"),
-        "task": config.get("task"),
-        "loss": config.get("loss"),
-        "train_scenes": [spec.get("options") for spec in config.get("data", {}).get("train", [])],
-        "batch_size": config.get("train", {}).get("batch_size"),
-        "optim": config.get("optim"),
-        "train_wall_s": None if wall is None else round(wall, 1),
-        "train_wall_note": "config.yaml written (start) to the checkpoint written (end)",
-    }
-
-
-def headline(summary: dict) -> dict:
-    """The issue's schema: ``{metric: {row: value}}`` from a ``{row: {metric: value}}`` summary."""
-    out: dict[str, dict[str, float]] = {}
-    for section, values in summary.items():
-        for metric, value in values.items():
-            out.setdefault(metric, {})[section] = value
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    dataset = build_dataset(
-        "synthetic", None, args.split, num=args.num, size=tuple(args.size), seed=args.seed,
-        geometry=False,
+    torch.set_num_threads(args.threads)
+    scenes = held_out_scenes(args.split, args.num, tuple(args.size), args.seed)
+    out = pcm_report(
+        args.runs, args.headline, args.split, scenes, [tuple(p) for p in args.compare],
+        batch_size=args.batch_size, fit_samples=args.fit_scenes,
     )  # fmt: skip
-    scored, records = {}, {}
-    for label, path in args.runs.items():
-        start = time.perf_counter()
-        pcm = load_pcm(path)
-        scored[label] = evaluate_pcm_on_dataset(
-            pcm, dataset, seed=PCM_EVAL_SEED, batch_size=args.batch_size, progress=True
-        )
-        records[label] = {**run_record(path), "eval_s": round(time.perf_counter() - start, 1)}
-        mean = scored[label]["mean"]["pcm"]
-        print(
-            f"{label}: focal rel err {mean['focal_rel_err']:.4f}, shift err {mean['shift_err']:.4f}"
-        )
-    best = args.headline
-    result = scored[best]
-    out = {
-        "command": "python scripts/eval_pcm.py " + shlex.join(argv or sys.argv[1:]),
-        "date": datetime.date.today().isoformat(),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or "unknown CPU",
-            "cpu_count": os.cpu_count(),
-            "torch": torch.__version__,
-            "loadavg_at_end": [round(v, 2) for v in os.getloadavg()],
-        },
-        "scenes": {
-            "dataset": "synthetic",
-            "split": args.split,
-            "num": result["num_scenes"],
-            "size": list(args.size),
-            "scene_seed": args.seed,
-            "perturbation_seed": f"{PCM_EVAL_SEED} + scene index",
-            "batch_size": args.batch_size,
-        },  # fmt: skip
-        "headline_run": best,
-        **headline(result["mean"]),
-        "std": headline(result["std"]),
-        "runs": {
-            label: {**records[label], "mean": s["mean"], "std": s["std"]}
-            for label, s in scored.items()
-        },  # fmt: skip
-        "published": {"leres": LERES_PUBLISHED},
-    }
-    out["comparisons"] = [
-        {
-            "compared": [a, b],
-            "focal_rel_err_diff": paired_difference(
-                scored[a]["per_scene"]["pcm"]["focal_rel_err"],
-                scored[b]["per_scene"]["pcm"]["focal_rel_err"],
-            ),
-        }
-        for a, b in args.compare
-    ]
+    out = {"command": shlex.join(["python", "scripts/eval_pcm.py", *(argv or sys.argv[1:])]),
+           **out}  # fmt: skip
+    print("\n".join(report_lines(out)))
     write_json(args.out, out)
-    print(f"wrote {args.out} (headline: {best})")
+    print(f"wrote {args.out} (headline: {args.headline})")
     return 0
 
 

@@ -18,14 +18,19 @@ scored by:
   best scale does at least as well as ``c = 0``; it is the sine of the angle between the two
   clouds as vectors), so rooms and streets weigh alike and no scale is ever chosen by hand.
 
-Sections (rows) of the result: ``pcm`` (``f' = f_hat``); ``fixed_60deg`` (the same depth,
-``f'`` of a 60° vertical field of view, the chain's own starting guess); ``true_intrinsics``
-(the same depth, ``f' = f``: what is left is the shift's error alone); ``no_recovery`` (60° and
-no shift correction, the normalised depth as it is). The metric functions are pure.
+Sections (rows) of the result: ``pcm`` (``f' = f_hat``); with a :class:`ConstantBaseline`
+fitted on the training scenes (:func:`fit_constant_baseline`: no information from the image),
+``best_constant_focal`` (the PCM's shift-corrected depth, ``f'`` the constant that minimises the
+mean relative focal error over the training scenes) and ``constant_focal_and_shift`` (that focal
+and the training scenes' median shift); ``fixed_60deg`` (the PCM's depth, ``f'`` of a 60°
+vertical field of view, the chain's own starting guess); ``true_intrinsics`` (the PCM's depth,
+``f' = f``: what is left is the shift's error alone); ``no_recovery`` (60° and no shift
+correction, the normalised depth as it is). The metric functions are pure.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -35,8 +40,17 @@ from torch import Tensor
 from torch.utils.data import Dataset
 from tqdm.auto import tqdm
 
+from gp2.evaluation.statistics import paired_difference
 from gp2.geometry import unproject
-from gp2.models.pcm import PCM, fov_focal_px, normalize_depth, pcm_training_pair
+from gp2.models.pcm import (
+    MIN_SHIFTED_DEPTH,
+    PCM,
+    fov_focal_px,
+    normalize_depth,
+    pcm_training_pair,
+)
+
+__all__ = ["paired_difference"]  # re-exported: the PCM comparisons use it
 
 PCM_METRICS = ("focal_rel_err", "shift_err", "point_rmse")
 # Base seed of the held-out scenes' perturbations (scene i uses PCM_EVAL_SEED + i).
@@ -86,56 +100,129 @@ def scale_aligned_point_rmse(points: Tensor, true_points: Tensor, mask: Tensor) 
     return (squared / (valid * q * q).sum((1, 2, 3)).clamp_min(1e-30)).sqrt().float()
 
 
+@dataclasses.dataclass(frozen=True)
+class ConstantBaseline:
+    """A recovery that ignores the image: one focal (as ``focal_px / height``, so it applies at
+    any map size) and one shift (normalised-depth units) for every scene."""
+
+    focal_over_height: float
+    shift: float
+
+
+def best_constant(values: list[float] | np.ndarray, relative: bool) -> float:
+    """The constant ``c`` minimising the mean of ``|c - v| / v`` (``relative``) or of
+    ``|c - v|`` over ``values``: the (``1/v``-weighted) median, the lowest minimiser."""
+    v = np.sort(np.asarray(values, np.float64))
+    if v.size == 0 or (relative and (v <= 0).any()):
+        raise ValueError("need at least one value, all positive for a relative error")
+    weights = 1.0 / v if relative else np.ones_like(v)
+    cumulative = np.cumsum(weights)
+    return float(v[np.searchsorted(cumulative, 0.5 * cumulative[-1])])
+
+
+def fit_constant_baseline(
+    dataset: Dataset, *, seed: int, max_samples: int | None = None, **ranges: Any
+) -> ConstantBaseline:
+    """The :class:`ConstantBaseline` of a training set: the focal with the least mean relative
+    error over its scenes' true focals, and the median of the shifts their perturbations need
+    (scene ``i`` perturbed from ``seed + i``, ``ranges`` as in training)."""
+    count = len(dataset) if max_samples is None else min(max_samples, len(dataset))
+    ratios, shifts = [], []
+    for i in range(count):
+        sample = dataset[i]
+        depth, mask = sample["target"][None].float(), sample["mask"][None]
+        k = torch.as_tensor(sample["intrinsics"]).float()[None]
+        ratios.append(float(k[0, 0, 0]) / depth.shape[-2])
+        shifts.append(float(scene_pair(depth, k, mask, [seed + i], **ranges)["shift"][0]))
+    return ConstantBaseline(best_constant(ratios, relative=True), best_constant(shifts, False))
+
+
 def recovery_clouds(
-    pcm: PCM, depth: Tensor, intrinsics: Tensor, mask: Tensor, pair: dict[str, Tensor]
+    pcm: PCM,
+    depth: Tensor,
+    intrinsics: Tensor,
+    mask: Tensor,
+    pair: dict[str, Tensor],
+    constant: ConstantBaseline | None = None,
 ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
     """The clouds ``[B,H,W,3]`` of each row (``true``, ``pcm``, ``fixed_60deg``,
-    ``true_intrinsics``, ``no_recovery``; up to scale but ``true``) and the chain's output, for
-    true ``depth`` ``[B,1,H,W]`` (``mask`` its valid pixels), true ``intrinsics`` ``[B,3,3]``
-    and ``pair`` (from :func:`pcm_training_pair` on them: ``depth_scale``, ``shift``)."""
+    ``true_intrinsics``, ``no_recovery``, and with ``constant`` ``best_constant_focal`` and
+    ``constant_focal_and_shift``; up to scale but ``true``) and the chain's output, for true
+    ``depth`` ``[B,1,H,W]`` (``mask`` its valid pixels), true ``intrinsics`` ``[B,3,3]`` and
+    ``pair`` (from :func:`pcm_training_pair` on them: ``depth_scale``, ``shift``)."""
     given = torch.where(mask, depth * pair["depth_scale"].view(-1, 1, 1, 1), 0.0)
     with torch.no_grad():
         recovered = pcm.recover(given)
     fixed = torch.full_like(intrinsics[:, 0, 0], fov_focal_px(depth.shape[-2]))
     shifted = recovered["depth"]
+    normalised = normalize_depth(given, mask)
     clouds = {
         "true": unproject(torch.where(mask, depth, 0.0), intrinsics),
         "pcm": unproject(shifted, with_focal(intrinsics, recovered["focal_px"])),
         "fixed_60deg": unproject(shifted, with_focal(intrinsics, fixed)),
         "true_intrinsics": unproject(shifted, intrinsics),
-        "no_recovery": unproject(normalize_depth(given, mask), with_focal(intrinsics, fixed)),
+        "no_recovery": unproject(normalised, with_focal(intrinsics, fixed)),
     }
-    return clouds, {**recovered, "fixed_focal_px": fixed}
+    extra = {"fixed_focal_px": fixed}
+    if constant is not None:
+        focal = torch.full_like(fixed, constant.focal_over_height * depth.shape[-2])
+        moved = (normalised - constant.shift).clamp_min(MIN_SHIFTED_DEPTH)
+        constant_depth = torch.where(mask, moved, torch.zeros_like(normalised))
+        clouds["best_constant_focal"] = unproject(shifted, with_focal(intrinsics, focal))
+        clouds["constant_focal_and_shift"] = unproject(
+            constant_depth, with_focal(intrinsics, focal)
+        )
+        extra.update(constant_focal_px=focal, constant_shift=torch.full_like(fixed, constant.shift))
+    return clouds, {**recovered, **extra}
 
 
 def recovery_metrics(
-    pcm: PCM, depth: Tensor, intrinsics: Tensor, mask: Tensor, pair: dict[str, Tensor]
+    pcm: PCM,
+    depth: Tensor,
+    intrinsics: Tensor,
+    mask: Tensor,
+    pair: dict[str, Tensor],
+    constant: ConstantBaseline | None = None,
 ) -> dict[str, dict[str, Tensor]]:
     """Per-scene metrics ``{row: {metric: [B]}}`` of ``pcm`` (arguments of
-    :func:`recovery_clouds`)."""
-    clouds, recovered = recovery_clouds(pcm, depth, intrinsics, mask, pair)
+    :func:`recovery_clouds`); the constant rows first when ``constant`` is given."""
+    clouds, recovered = recovery_clouds(pcm, depth, intrinsics, mask, pair, constant)
     true_focal = intrinsics[:, 0, 0]
     rmse = {
         name: scale_aligned_point_rmse(cloud, clouds["true"], mask)
         for name, cloud in clouds.items()
         if name != "true"
     }
-    return {
+    rows = {
         "pcm": {
             "focal_rel_err": focal_relative_error(recovered["focal_px"], true_focal),
             "shift_err": shift_error(recovered["shift"], pair["shift"]),
             "point_rmse": rmse["pcm"],
-        },
-        "fixed_60deg": {
+        }
+    }
+    if constant is not None:
+        constant_focal_err = focal_relative_error(recovered["constant_focal_px"], true_focal)
+        rows["best_constant_focal"] = {
+            "focal_rel_err": constant_focal_err,
+            "point_rmse": rmse["best_constant_focal"],
+        }
+        rows["constant_focal_and_shift"] = {
+            "focal_rel_err": constant_focal_err,
+            "shift_err": shift_error(recovered["constant_shift"], pair["shift"]),
+            "point_rmse": rmse["constant_focal_and_shift"],
+        }
+    rows.update(
+        fixed_60deg={
             "focal_rel_err": focal_relative_error(recovered["fixed_focal_px"], true_focal),
             "point_rmse": rmse["fixed_60deg"],
         },
-        "true_intrinsics": {"point_rmse": rmse["true_intrinsics"]},
-        "no_recovery": {
+        true_intrinsics={"point_rmse": rmse["true_intrinsics"]},
+        no_recovery={
             "shift_err": shift_error(torch.zeros_like(pair["shift"]), pair["shift"]),
             "point_rmse": rmse["no_recovery"],
         },
-    }
+    )
+    return rows
 
 
 def scene_pair(
@@ -164,10 +251,12 @@ def evaluate_pcm_on_dataset(
     max_samples: int | None = None,
     batch_size: int = 16,
     progress: bool = False,
+    constant: ConstantBaseline | None = None,
     **ranges: Any,
 ) -> dict[str, Any]:
     """:func:`recovery_metrics` over the first ``max_samples`` samples of ``dataset`` (each with
-    ``target`` depth, ``mask`` and ``intrinsics``); scene ``i`` is perturbed from ``seed + i``.
+    ``target`` depth, ``mask`` and ``intrinsics``); scene ``i`` is perturbed from ``seed + i``;
+    ``constant``: the image-free baseline rows (:func:`fit_constant_baseline`).
 
     Returns ``per_scene`` ``{section: {metric: [values]}}``, ``mean`` and ``std`` of the same
     shape, ``num_scenes``. Leaves ``pcm`` in the mode it found it.
@@ -188,9 +277,8 @@ def evaluate_pcm_on_dataset(
             mask = torch.stack([s["mask"] for s in samples]).to(device)
             k = torch.stack([torch.as_tensor(s["intrinsics"]) for s in samples]).float().to(device)
             seeds = [seed + i for i in range(start, start + len(samples))]
-            metrics = recovery_metrics(
-                pcm, depth, k, mask, scene_pair(depth, k, mask, seeds, **ranges)
-            )
+            pair = scene_pair(depth, k, mask, seeds, **ranges)
+            metrics = recovery_metrics(pcm, depth, k, mask, pair, constant)
             for section, values in metrics.items():
                 for metric, tensor in values.items():
                     per_scene.setdefault(section, {}).setdefault(metric, []).extend(tensor.tolist())
@@ -206,12 +294,3 @@ def evaluate_pcm_on_dataset(
         "std": reduce(lambda v: np.std(v, ddof=1) if len(v) > 1 else math.nan),
         "num_scenes": count,
     }
-
-
-def paired_difference(first: list[float], second: list[float]) -> dict[str, Any]:
-    """Mean of the per-scene differences ``first - second`` with its standard error; a
-    difference counts (``significant``) when it exceeds 2 standard errors."""
-    diff = np.asarray(first, np.float64) - np.asarray(second, np.float64)
-    se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
-    mean = float(diff.mean())
-    return {"mean": mean, "se": se, "n": len(diff), "significant": bool(abs(mean) > 2 * se)}
