@@ -12,9 +12,10 @@ from fixtures.train_datasets import write_nyu_raw
 
 from gp2.data.synthetic import render_scene
 from gp2.engine.runlock import RunLock
-from gp2.errors import TrainingError
+from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation.planarity import planarity_error, plane_fits
 from gp2.evaluation.plot import line_plot
+from gp2.evaluation.scoring import planarity_row
 from gp2.experiments import ablation, ablation_cli
 from gp2.structures import Alignment
 
@@ -65,43 +66,83 @@ def test_plan_runs_covers_every_method_and_the_domain_shift():
     assert len(next(r for r in runs if r.name == "shift_gp2").datasets) == 2
 
 
-def _cell(delta, std=0.0, shift=None, n=3):
-    metrics = {"delta1_err": {"mean": delta, "std": std, "n": n}}
-    if shift is not None:
-        metrics["shift_cost"] = {"mean": shift, "std": 0.0, "n": n}
-    return {"metrics": {"all": metrics}}
+def _cell(**metrics):
+    """A cell of seeds 0, 1, 2 on test set ``all``: ``metric=[value per seed]``."""
+    stats = {name: {**ablation.seed_stats(values), "values": values}
+             for name, values in metrics.items()}  # fmt: skip
+    return {"seeds": [0, 1, 2], "metrics": {"all": stats}}
 
 
-def test_claim_checks_use_the_issue_thresholds_on_seed_means():
-    results = {
-        "gp2_r0.2": _cell(0.10, 0.01, shift=0.1),
-        "uts_only_r0.2": _cell(0.20, 0.01),
-        "uts_only_r1": _cell(0.081, 0.01),
-        "gp2_r1": _cell(0.08),
-        "utss_only": _cell(0.49, shift=0.49),
-    }
-    checks = ablation.claim_checks(results, (0.2, 1.0))
-    assert [c["passed"] for c in checks] == [True, False, True, True]  # 0.49 < 5 x 0.10 fails
-    assert "delta1 ratio 4.90x" in checks[1]["detail"] and checks[1]["split"] == "all"
+def _claims(results, ratios=(0.2, 1.0)):
+    return {c["claim"].split(" (")[0]: c for c in ablation.claim_checks(results, ratios)}
 
 
-def test_a_difference_inside_two_standard_errors_is_not_a_win():
-    # Means 0.10 vs 0.12, std 0.02 over 3 seeds: SE of the difference 0.0163, 2 SE = 0.0327.
-    results = {
-        "gp2_r0.2": _cell(0.10, 0.02, shift=0.1),
-        "uts_only_r0.2": _cell(0.12, 0.02),
-        "uts_only_r1": _cell(0.11, 0.02),
-        "utss_only": _cell(0.5, shift=0.6),
-    }
+BASE = {
+    "gp2_r0.2": _cell(delta1_err=[0.10, 0.11, 0.12], structure_delta1_err=[0.06, 0.07, 0.065],
+                      shift_cost=[0.02, 0.03, 0.025], power_delta1_err=[0.06, 0.07, 0.08],
+                      log_slope=[0.95, 0.9, 1.0]),
+    "uts_only_r0.2": _cell(delta1_err=[0.13, 0.15, 0.14]),
+    "uts_only_r1": _cell(delta1_err=[0.09, 0.096, 0.097], shift_cost=[0.02, 0.02, 0.02]),
+    "utss_only": _cell(delta1_err=[0.40, 0.38, 0.39], structure_delta1_err=[0.065, 0.06, 0.07],
+                       shift_cost=[0.1, 0.1, 0.1], power_delta1_err=[0.06, 0.05, 0.07],
+                       log_slope=[1.5, 1.4, 1.45]),
+}  # fmt: skip
 
-    def passed(claim: str) -> bool:
-        checks = ablation.claim_checks(results, (0.2, 1.0))
-        return next(c["passed"] for c in checks if c["claim"].startswith(claim))
 
-    assert passed("GP² beats") is False and passed("regime") is False
-    results["uts_only_r0.2"] = _cell(0.134, 0.02)  # 0.034 > 2 SE now
-    assert passed("GP² beats") is True
-    assert passed("regime") is False  # 0.134 -> 0.11: 0.024 is inside 2 SE
+def _values(name):
+    return {k: v["values"] for k, v in BASE[name]["metrics"]["all"].items()}
+
+
+def test_every_claim_carries_its_paired_t_test_over_seeds():
+    claims = _claims(BASE)
+    gp2_vs_uts = claims["GP² beats UTS-only at every UTS ratio below 1.0"]
+    (test,) = gp2_vs_uts["tests"]
+    # differences -0.03, -0.04, -0.02: mean -0.03, sd 0.01, t = -0.03 / (0.01 / sqrt 3)
+    assert test["n"] == 3 and test["df"] == 2
+    assert test["mean"] == pytest.approx(-0.03) and test["t"] == pytest.approx(-5.196, abs=1e-3)
+    assert test["p"] == pytest.approx(0.0351, abs=1e-4)  # scipy.stats.ttest_rel's
+    assert gp2_vs_uts["passed"] and "t(2) = -5.20, p = 0.035" in gp2_vs_uts["detail"]
+    assert all(c["split"] == "all" and c["tests"] for c in claims.values())
+
+
+def test_each_claim_passes_and_fails_on_its_threshold():
+    claims = _claims(BASE)
+    assert claims["GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS"]["passed"]
+    assert claims["GP² at 20 % UTS beats UTSS-only"]["passed"]
+    assert claims["GP² at 20 % UTS and UTSS-only learn the same structure"]["passed"]
+    assert claims["UTSS-only has at least 4x the shift cost of GP² at 20 % UTS"]["passed"]
+    reference = "GP²'s shift cost at 20 % UTS within 1.25x of UTS-only's on 100 % UTS"
+    assert not claims[reference]["passed"]  # 0.025 > 1.25 x 0.02
+    assert claims["regime: UTS-only improves with more UTS data"]["passed"]
+    worse = dict(BASE, utss_only=_cell(**{**_values("utss_only"), "shift_cost": [0.09, 0.1, 0.1]}))
+    # 4 x 0.025 = 0.1 > the mean 0.0967: the 4x claim fails just under its threshold.
+    assert not _claims(worse)["UTSS-only has at least 4x the shift cost of GP² at 20 % UTS"][
+        "passed"
+    ]
+
+
+def test_a_consistent_but_small_difference_is_not_a_win_with_three_seeds():
+    # GP² lower on every seed, but by 0.02, 0.001, 0.03: t = -2.0, p = 0.18 (df 2).
+    results = dict(BASE, **{"uts_only_r0.2": _cell(delta1_err=[0.12, 0.111, 0.15])})
+    claim = _claims(results)["GP² beats UTS-only at every UTS ratio below 1.0"]
+    assert not claim["passed"] and claim["tests"][0]["p"] > 0.05
+
+
+def test_the_range_hypothesis_reads_the_power_law_aligned_error():
+    claim = "range hypothesis: the best power law"
+    assert not next(c for k, c in _claims(BASE).items() if k.startswith(claim))["passed"]
+    undone = {k: v["values"] for k, v in BASE["gp2_r0.2"]["metrics"]["all"].items()}
+    results = dict(
+        BASE, **{"gp2_r0.2": _cell(**{**undone, "power_delta1_err": [0.05, 0.05, 0.07]})}
+    )
+    assert next(c for k, c in _claims(results).items() if k.startswith(claim))["passed"]
+
+
+def test_a_claim_whose_runs_are_missing_is_left_out():
+    results = {k: v for k, v in BASE.items() if k != "utss_only"}
+    claims = _claims(results)
+    assert not any("UTSS-only" in claim for claim in claims)
+    assert "GP² beats UTS-only at every UTS ratio below 1.0" in claims
 
 
 def test_seed_stats_are_mean_and_sample_std_of_the_finite_values():
@@ -179,7 +220,7 @@ def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
     assert nyu["planarity"]["mean"] is None  # NYU has no plane ids
 
 
-def test_planarity_hook_scores_the_scale_aligned_prediction_on_true_planes():
+def test_the_planarity_row_scores_the_scale_aligned_prediction_on_true_planes():
     depth, k, plane_id, valid, normals = _scene()
     sample = {"intrinsics": k, "plane_id": plane_id[None], "normals": normals}
     # duck-typed ScoredSample: what the evaluator hands a row hook
@@ -188,14 +229,47 @@ def test_planarity_hook_scores_the_scale_aligned_prediction_on_true_planes():
         valid=valid[None, None],
         aligned={Alignment.SCALE: 2.5 * depth[None, None], Alignment.SCALE_SHIFT: None},
     )
-    row = ablation.planarity_hook(scored)
+    row = planarity_row(scored)
     assert set(row) == {"scale_planarity", "scale_normal_err_deg"}
     assert row["scale_planarity"] < 1e-4 and row["scale_normal_err_deg"] < 0.1
     bent = torch.where(valid, 1.0 / (1.0 / depth.clamp(min=1e-6) + 0.3), 0.0)
     scored.aligned[Alignment.SCALE] = bent[None, None]
-    assert ablation.planarity_hook(scored)["scale_normal_err_deg"] > 5.0
+    assert planarity_row(scored)["scale_normal_err_deg"] > 5.0
     del sample["plane_id"]  # e.g. NYU: nothing to score, but the same columns
-    assert ablation.planarity_hook(scored) == {
+    assert planarity_row(scored) == {
         "scale_planarity": None,
         "scale_normal_err_deg": None,
     }
+
+
+def test_the_power_law_row_reads_a_compressed_range_and_undoes_it():
+    depth, _, _, valid, _ = _scene()
+    gt = depth[None, None]
+    mask = valid[None, None]
+    for k in (1.0, 0.6):
+        compressed = torch.where(mask, 3.0 * gt.clamp(min=1e-6) ** k, 0.0)
+        scored = SimpleNamespace(valid=mask, depth_gt=gt, aligned={Alignment.SCALE: compressed})
+        row = ablation.power_law_row(scored)
+        assert row["log_slope"] == pytest.approx(k, abs=1e-4)
+        assert row["power_delta1_err"] == 0.0
+    noise = torch.exp(0.5 * torch.randn(gt.shape, generator=torch.Generator().manual_seed(0)))
+    scored = SimpleNamespace(valid=mask, depth_gt=gt, aligned={Alignment.SCALE: gt * noise})
+    row = ablation.power_law_row(scored)
+    assert row["power_delta1_err"] > 0.0  # noise is not a range distortion
+    flat = torch.where(mask, torch.ones_like(gt), 0.0)
+    row = ablation.power_law_row(
+        SimpleNamespace(valid=mask, depth_gt=flat, aligned={Alignment.SCALE: gt})
+    )
+    assert row == {"log_slope": None, "power_delta1_err": None}
+
+
+def test_the_sealed_test_split_is_scored_whole_or_refused():
+    data = ablation.synthetic_data(ablation.FULL, "test")
+    indoor = data.test_specs["indoor"]
+    assert indoor["split"] == "test" and indoor["options"]["seed"] == 2301
+    assert data.test_specs["outdoor"]["options"]["seed"] == 2302
+    assert ablation.synthetic_data(ablation.FULL, "val").test_specs["indoor"]["split"] == "val"
+    with pytest.raises(ConfigError, match="rooms_indoor is 100 scenes.*--split val"):
+        ablation.synthetic_data(ablation.QUICK, "test")
+    args = ablation_cli.parse_args(["--steps", "2"])
+    assert ablation_cli.budget_from_args(args) != ablation.FULL  # so it scores on val

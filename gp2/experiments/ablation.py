@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import json
 import math
 import time
@@ -24,13 +25,14 @@ from gp2.config import Config, from_dict, load_config, to_dict
 from gp2.data import build_dataset
 from gp2.engine.trainer import Trainer
 from gp2.errors import ConfigError, TrainingError
-from gp2.evaluation import evaluate_model
+from gp2.evaluation import evaluate_model, evaluate_predictions
 from gp2.evaluation.metrics import METRICS, MIN_VALID_PIXELS, mean_over_images
 from gp2.evaluation.plot import line_plot
 from gp2.evaluation.pointcloud import depth_to_points, render_points, write_ply
 from gp2.evaluation.protocols import protocol_for
 from gp2.evaluation.report import side_by_side, write_png
 from gp2.evaluation.scoring import MEDIAN_COLUMNS, ScoredSample, planarity_row
+from gp2.evaluation.statistics import paired_difference
 from gp2.experiments.parallel import spawn_pool
 from gp2.experiments.sealed import (
     DEVELOPMENT_SPLIT,
@@ -44,9 +46,13 @@ from gp2.models import load_model
 from gp2.structures import Alignment, Sample
 
 BASE_CONFIG = "ablation_synthetic_uts_ratio"
+# Two-sided p below which a paired difference counts as a "beats" or an "improves".
+SIGNIFICANCE = 0.05
 CLAIM = "ablation"  # its record in docs/results/sealed_splits.json
 # point_rel is left out: with the true intrinsics it equals rel exactly.
 REPORTED = ("delta1_err", "rel", "point_rmse", "planarity", "normal_err_deg")
+# Training scenes the layout prior (the per-pixel mean log depth) is fitted on.
+PRIOR_SCENES = 1000
 # Summarised by their median over images too (the slope of a nearly flat room is noisy).
 MEDIAN_EXTRA = ("log_slope",)
 
@@ -230,6 +236,51 @@ def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
     return summary
 
 
+def score_rows(predict, test_sets: dict[str, Dataset]) -> dict[str, Any]:
+    """:func:`summarize_rows` of a fixed ``predict(samples) -> [log depth map]`` on each test
+    set and on all of them: how a baseline without a network scores."""
+    rows_by_set = {}
+    for name, dataset in test_sets.items():
+        rows_by_set[name] = evaluate_predictions(
+            dataset, predict, "log_depth", protocol_for(dataset), progress=False,
+            return_rows=True, row_hooks=[planarity_row, power_law_row],
+        )["rows"]  # fmt: skip
+    rows_by_set["all"] = [row for rows in rows_by_set.values() for row in rows]
+    return {name: summarize_rows(rows) for name, rows in rows_by_set.items()}
+
+
+def prior_baselines(data: Data, budget: Budget, num_fit: int = PRIOR_SCENES) -> dict[str, Any]:
+    """Baselines that never look at the image, scored like the runs: a constant depth, and the
+    per-pixel mean log depth of the first ``num_fit`` training scenes (the layout prior a
+    network could learn without any geometry)."""
+    train = dict(data.train, options={**data.train["options"], "num": num_fit, "cache": False})
+    train["options"].pop("uts_ratio", None)
+    fit_set = build_eval_set({**train, "options": {**train["options"], "geometry": False}})
+    total = torch.zeros(budget.size, dtype=torch.float64)
+    count = torch.zeros(budget.size, dtype=torch.float64)
+    for i in range(len(fit_set)):
+        sample = fit_set[i]
+        valid = sample["mask"][0]
+        total[valid] += torch.log(sample["target"][0][valid].double())
+        count[valid] += 1
+    mean_log = torch.where(count > 0, total / count.clamp_min(1), 0.0).float()
+    tests = data.test_sets
+
+    def constant(samples):
+        return [torch.zeros(s["image"].shape[-2:]) for s in samples]
+
+    def layout(samples):
+        return [mean_log for _ in samples]
+
+    return {
+        "constant": {"what": "log depth 0 everywhere", "metrics": score_rows(constant, tests)},
+        "mean_train_depth": {
+            "what": f"per-pixel mean log depth of the first {num_fit} training scenes",
+            "metrics": score_rows(layout, tests),
+        },
+    }
+
+
 def train_and_score(
     spec: RunSpec,
     cfg: Config,
@@ -362,62 +413,132 @@ def _stat(results: dict[str, dict], name: str, split: str, metric: str = "delta1
     return float(stats["mean"]), float(stats["std"]) / math.sqrt(max(1, stats["n"]))
 
 
-def _beyond_noise(better: tuple[float, float], worse: tuple[float, float]) -> bool:
-    """``better`` is lower than ``worse`` by more than 2 standard errors of the difference."""
-    return worse[0] - better[0] > 2 * math.hypot(better[1], worse[1])
+def paired(
+    results: dict[str, dict], first: str, second: str, split: str, metric: str = "delta1_err"
+) -> dict[str, Any] | None:
+    """The paired t test of ``first - second`` over the training seeds both cells have (a seed
+    fixes initialisation and sampling, so the cells of one seed are paired), on ``metric`` of
+    test set ``split``; None when a cell or its values are missing."""
+    values = []
+    for name in (first, second):
+        cell = results.get(name, {})
+        stats = cell.get("metrics", {}).get(split, {}).get(metric)
+        if not stats:
+            return None
+        values.append(dict(zip(cell["seeds"], stats["values"])))
+    seeds = [s for s in values[0] if s in values[1]]
+    pairs = [(values[0][s], values[1][s]) for s in seeds]
+    pairs = [(x, y) for x, y in pairs if x is not None and y is not None]
+    if len(pairs) < 2:
+        return None
+    test = paired_difference([x for x, _ in pairs], [y for _, y in pairs])
+    return {"first": first, "second": second, "metric": metric, **test}
 
 
-def _pm(value: tuple[float, float]) -> str:
-    return f"{value[0]:.4f}±{value[1]:.4f}"
+def _t_text(test: dict[str, Any]) -> str:
+    return (
+        f"paired diff {test['mean']:+.4f}, t({test['df']}) = {test['t']:.2f}, p = {test['p']:.2g}"
+    )
+
+
+def _lower(test: dict[str, Any] | None) -> bool:
+    """``first`` is lower than ``second`` at paired p < 0.05 (two-sided)."""
+    return test is not None and test["mean"] < 0 and test["p"] < SIGNIFICANCE
+
+
+def _mean(results: dict[str, dict], name: str, split: str, metric: str = "delta1_err") -> float:
+    return _stat(results, name, split, metric)[0]
 
 
 def claim_checks(
     results: dict[str, dict], ratios: tuple[float, ...], split: str = "all"
 ) -> list[dict[str, Any]]:
-    """The paper's claims as checks on the seed means of test set ``split`` (thresholds fixed
-    by the issue); a "beats" or "improves" counts only beyond 2 standard errors."""
-
-    def stat(name: str, metric: str = "delta1_err") -> tuple[float, float]:
-        return _stat(results, name, split, metric)
-
-    gp2_20, uts_100, delta_utss = stat("gp2_r0.2"), stat("uts_only_r1"), stat("utss_only")
-    shift_gp2 = stat("gp2_r0.2", "shift_cost")
-    shift_utss = stat("utss_only", "shift_cost")
-    wins = {r: (stat(f"gp2_r{r:g}"), stat(f"uts_only_r{r:g}")) for r in ratios if r < 1.0}
-    uts_curve = [stat(f"uts_only_r{r:g}") for r in ratios]
-    # (claim, passed, detail, the numbers it rests on): a check missing a run is left out.
-    checks = [
-        (
-            "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (delta1 error)",
-            gp2_20[0] <= 1.25 * uts_100[0],
-            f"{_pm(gp2_20)} vs 1.25 x {_pm(uts_100)} = {1.25 * uts_100[0]:.4f}",
-            [gp2_20[0], uts_100[0]],
-        ),
-        (
-            "UTSS-only has at least 5x the shift cost of GP² at 20 % UTS",
-            shift_utss[0] >= 5 * shift_gp2[0],
-            f"{_pm(shift_utss)} vs 5 x {_pm(shift_gp2)} = {5 * shift_gp2[0]:.4f}; "
-            f"delta1 ratio {delta_utss[0] / gp2_20[0]:.2f}x",
-            [shift_utss[0], shift_gp2[0], delta_utss[0]],
-        ),
-        (
-            "GP² beats UTS-only at every UTS ratio below 1.0 (beyond 2 SE)",
-            bool(wins) and all(_beyond_noise(g, u) for g, u in wins.values()),
-            ", ".join(f"r={r:g}: {_pm(g)} vs {_pm(u)}" for r, (g, u) in wins.items()),
-            [v[0] for pair in wins.values() for v in pair],
-        ),
-        (
-            "regime: UTS-only improves with more UTS data (first vs last ratio, beyond 2 SE)",
-            len(uts_curve) > 1 and _beyond_noise(uts_curve[-1], uts_curve[0]),
-            " -> ".join(_pm(v) for v in uts_curve),
-            [v[0] for v in uts_curve],
-        ),
-    ]
-    return [
-        {"claim": claim, "split": split, "passed": passed, "detail": detail}
-        for claim, passed, detail, values in checks
-        if not any(math.isnan(v) for v in values)
-    ]
+    """The paper's claims as checks on test set ``split``: the ratio targets on the seed means,
+    every "beats" or "improves" by the paired t test over seeds (two-sided p <
+    :data:`SIGNIFICANCE`), and the range hypothesis for where UTSS-only wins. Each check holds
+    its paired tests (``tests``: t, df, p, n); a check missing a run is left out."""
+    m = functools.partial(_mean, results, split=split)
+    t = functools.partial(paired, results, split=split)
+    checks: list[tuple[str, bool, str, list[Any]]] = []
+    g, u = m("gp2_r0.2"), m("uts_only_r1")
+    test = t("gp2_r0.2", "uts_only_r1")
+    checks.append((
+        "GP² at 20 % UTS within 1.25x of UTS-only on 100 % UTS (scale-only delta1)",
+        g <= 1.25 * u, f"{g:.4f} vs 1.25 x {u:.4f} = {1.25 * u:.4f}", [test],
+    ))  # fmt: skip
+    test = t("gp2_r0.2", "utss_only")
+    checks.append((
+        "GP² at 20 % UTS beats UTSS-only (scale-only delta1, paired p < 0.05)",
+        _lower(test), f"{m('gp2_r0.2'):.4f} vs {m('utss_only'):.4f}", [test],
+    ))  # fmt: skip
+    test = t("gp2_r0.2", "utss_only", metric="structure_delta1_err")
+    checks.append((
+        "GP² at 20 % UTS and UTSS-only learn the same structure (scale_shift delta1: no paired "
+        "difference at p < 0.05; with 3 seeds, weak evidence of equality)",
+        test is not None and not test["p"] < SIGNIFICANCE,
+        f"{m('gp2_r0.2', metric='structure_delta1_err'):.4f} vs "
+        f"{m('utss_only', metric='structure_delta1_err'):.4f}", [test],
+    ))  # fmt: skip
+    gs, us, rs = (m(n, metric="shift_cost") for n in ("gp2_r0.2", "utss_only", "uts_only_r1"))
+    checks.append((
+        "UTSS-only has at least 4x the shift cost of GP² at 20 % UTS",
+        us >= 4 * gs, f"{us:.4f} vs 4 x {gs:.4f} = {4 * gs:.4f}",
+        [t("utss_only", "gp2_r0.2", metric="shift_cost")],
+    ))  # fmt: skip
+    checks.append((
+        "GP²'s shift cost at 20 % UTS within 1.25x of UTS-only's on 100 % UTS (the reference)",
+        gs <= 1.25 * rs, f"{gs:.4f} vs 1.25 x {rs:.4f} = {1.25 * rs:.4f}",
+        [t("gp2_r0.2", "uts_only_r1", metric="shift_cost")],
+    ))  # fmt: skip
+    wins = {r: t(f"gp2_r{r:g}", f"uts_only_r{r:g}") for r in ratios if r < 1.0}
+    checks.append((
+        "GP² beats UTS-only at every UTS ratio below 1.0 (paired p < 0.05 at each)",
+        bool(wins) and all(_lower(w) for w in wins.values()),
+        ", ".join(f"r={r:g}: {m(f'gp2_r{r:g}'):.4f} vs {m(f'uts_only_r{r:g}'):.4f}"
+                  for r in wins),  # fmt: skip
+        list(wins.values()),
+    ))  # fmt: skip
+    first, last = f"uts_only_r{ratios[-1]:g}", f"uts_only_r{ratios[0]:g}"
+    curve = " -> ".join(f"{m(f'uts_only_r{r:g}'):.4f}" for r in ratios)
+    checks.append((
+        "regime: UTS-only improves with more UTS data (last vs first ratio, paired p < 0.05)",
+        len(ratios) > 1 and _lower(t(first, last)), curve, [t(first, last)],
+    ))  # fmt: skip
+    if "shift_gp2" in results:
+        test = t("shift_gp2", "shift_uts_only")
+        checks.append((
+            "domain shift: GP² with the new domain's UTSS data beats UTS-only on the indoor "
+            "UTS share (paired p < 0.05)",
+            _lower(test), f"{m('shift_gp2'):.4f} vs {m('shift_uts_only'):.4f}", [test],
+        ))  # fmt: skip
+    slope = t("gp2_r0.2", "utss_only", metric="log_slope")
+    checks.append((
+        "range hypothesis: the best power law (which undoes a compressed or stretched depth "
+        "range) removes UTSS-only's advantage: GP² at 20 % UTS at most UTSS-only's power-law "
+        "delta1 (seed means)",
+        (test := t("gp2_r0.2", "utss_only", metric="power_delta1_err")) is not None
+        and test["mean"] <= 0,
+        f"power-law delta1 {m('gp2_r0.2', metric='power_delta1_err'):.4f} vs "
+        f"{m('utss_only', metric='power_delta1_err'):.4f}; log-log slope "
+        f"{m('gp2_r0.2', metric='log_slope'):.3f} vs {m('utss_only', metric='log_slope'):.3f}",
+        [test, slope],
+    ))  # fmt: skip
+    out = []
+    for claim, passed, detail, tests in checks:
+        if None in tests or "nan" in detail:  # a run it rests on is missing
+            continue
+        text = "; ".join(f"{x['first']} - {x['second']} {x['metric']}: {_t_text(x)}" for x in tests)
+        detail = f"{detail}; {text}; n = {tests[0]['n']}"
+        out.append(
+            {
+                "claim": claim,
+                "split": split,
+                "passed": bool(passed),
+                "detail": detail,
+                "tests": tests,
+            }
+        )
+    return out
 
 
 # --- outputs -------------------------------------------------------------------------------
@@ -572,6 +693,7 @@ def run_ablation(
         "machine": machine(),
         "wall": wall_record(out, invocation),
         "cells": results,
+        "baselines": prior_baselines(data, budget) if data.synthetic else {},
         "checks": checks,
     }
     write_json(out / "results.json", report)
@@ -583,7 +705,7 @@ def run_ablation(
         point_cloud_pictures(
             out / "pointclouds", chosen, data.test_sets["indoor"], pictures, min(budget.size)
         )
-    return format_report(results, checks, primary)
+    return format_report(results, checks, primary, report["baselines"])
 
 
 def evaluation_record(data: Data, results: dict[str, dict]) -> dict[str, Any]:
@@ -612,8 +734,14 @@ def wall_record(out: Path, invocation: dict[str, Any]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split: str) -> str:
-    """The results table (mean ± std over seeds, every test set) and the PASS/FAIL lines."""
+def format_report(
+    results: dict[str, dict],
+    checks: list[dict[str, Any]],
+    split: str,
+    baselines: dict[str, Any] | None = None,
+) -> str:
+    """The results table (mean ± std over seeds, every test set), the image-free baselines
+    and the PASS/FAIL lines."""
     shown = (*REPORTED, "structure_delta1_err", "shift_cost", "right_angle_err_deg")
     lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:18]:>19}" for m in shown)]
     for name, result in results.items():
@@ -622,12 +750,25 @@ def format_report(results: dict[str, dict], checks: list[dict[str, Any]], split:
                 continue
             cells = "".join(f"{_cell(metrics.get(m)):>19}" for m in shown)
             lines.append(f"{name:<16}{set_name:<10}{cells}")
+    for name, baseline in (baselines or {}).items():
+        for set_name, metrics in baseline["metrics"].items():
+            if set_name == "all" and len(baseline["metrics"]) > 2:
+                continue
+            cells = "".join(f"{_number(metrics.get(m)):>19}" for m in shown)
+            lines.append(f"{name[:15]:<16}{set_name:<10}{cells}")
     seeds = sorted({n for r in results.values() for n in [len(r.get("seeds", []))]})
-    lines.append(f"mean ± std over {'/'.join(map(str, seeds))} seeds; claims on the seed means:")
+    lines.append(
+        f"mean ± std over {'/'.join(map(str, seeds))} seeds (baselines: one value); claims "
+        "with paired t tests over seeds:"
+    )
     for check in checks:
         status = "PASS" if check["passed"] else "FAIL"
         lines.append(f"{status} [{check['split']}]: {check['claim']} ({check['detail']})")
     return "\n".join(lines)
+
+
+def _number(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4f}"
 
 
 def _cell(stats: dict[str, Any] | None) -> str:

@@ -42,8 +42,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--split",
         choices=(DEVELOPMENT_SPLIT, SEALED_SPLIT),
         help="synthetic scenes to score on: val (development) or the sealed test splits of "
-        "docs/results/sealed_splits.json (final claims; default budget only). Default: test "
-        "for the default budget, val for --quick",
+        "docs/results/sealed_splits.json (final claims; the default budget only). Default: "
+        "test for the default budget (--workers aside), val for any other",
     )
     parser.add_argument("--train-dataset", default="synthetic")
     parser.add_argument("--train-root", help="root of --train-dataset (not for synthetic)")
@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     budget = budget_from_args(args)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.train_dataset == "synthetic":
-        split = args.split or (DEVELOPMENT_SPLIT if args.quick else SEALED_SPLIT)
+        default = dataclasses.replace(budget, workers=FULL.workers) == FULL
+        split = args.split or (SEALED_SPLIT if default else DEVELOPMENT_SPLIT)
         data = synthetic_data(budget, split)
     else:
         data = dataset_data(args.train_dataset, args.train_root, args.test_dataset, args.test_root)
