@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -12,6 +13,8 @@ from gp2.data import build_dataset
 from gp2.engine.trainer import Trainer
 from gp2.errors import ConfigError, TrainingError
 from gp2.evaluation.pcm_eval import (
+    ConstantBaseline,
+    best_constant,
     evaluate_pcm_on_dataset,
     focal_relative_error,
     paired_difference,
@@ -151,49 +154,104 @@ def test_voxel_sampling_keeps_one_point_per_voxel():
     assert out["focal_scale"].shape == (2,)
 
 
-def test_untrained_pcm_scores_as_the_60_degree_guess():
+def test_untrained_pcm_scores_as_the_60_degree_guess_and_a_true_constant_as_the_truth():
     dataset = build_dataset("synthetic", None, "test", num=4, size=SIZE, seed=0, geometry=False)
-    result = evaluate_pcm_on_dataset(build_pcm(**TINY_PCM), dataset, batch_size=2)["mean"]
-    # The identity PCM keeps the 60-degree start and no shift: both baselines exactly.
-    assert result["pcm"]["focal_rel_err"] == pytest.approx(result["fixed_60deg"]["focal_rel_err"])
-    assert result["pcm"]["shift_err"] == pytest.approx(result["no_recovery"]["shift_err"])
-    sample = dataset[0]
-    f60 = fov_focal_px(SIZE[0])
-    f = float(sample["intrinsics"][0, 0])
-    assert result["fixed_60deg"]["focal_rel_err"] > 0 and abs(f60 - f) / f < 2
-
-
-def test_recovered_focal_improves_over_training():
-    """A tiny budget on fixed pairs of 8 scenes: the focal the PCM recovers from a perturbed one,
-    ``f_given / alpha_hat``, moves towards the true focal (the identity starts at ``f_given``)."""
-    torch.manual_seed(0)
-    dataset = build_dataset("synthetic", None, "train", num=8, size=SIZE, seed=0, geometry=False)
-    samples = [dataset[i] for i in range(8)]
-    depth, mask = (
-        torch.stack([s["target"] for s in samples]),
-        torch.stack([s["mask"] for s in samples]),
+    focals = [float(dataset[i]["intrinsics"][0, 0]) for i in range(4)]
+    # Scene 0's own focal as the constant: exact on scene 0, off on the others.
+    constant = ConstantBaseline(focal_over_height=focals[0] / SIZE[0], shift=0.3)
+    result = evaluate_pcm_on_dataset(
+        build_pcm(**TINY_PCM), dataset, batch_size=2, constant=constant
     )
-    focal = torch.stack([s["intrinsics"][0, 0] for s in samples]).float()
-    pair = pcm_training_pair(depth, focal, mask, generator=torch.Generator().manual_seed(0))
+    per_scene, mean = result["per_scene"], result["mean"]
+    # The identity PCM keeps the 60-degree start and no shift: both baselines exactly.
+    assert per_scene["pcm"]["focal_rel_err"] == per_scene["fixed_60deg"]["focal_rel_err"]
+    assert per_scene["pcm"]["shift_err"] == per_scene["no_recovery"]["shift_err"]
+    f60 = fov_focal_px(SIZE[0])
+    assert per_scene["fixed_60deg"]["focal_rel_err"] == pytest.approx(
+        [abs(f60 - f) / f for f in focals], rel=1e-6
+    )
+    constant_rows = per_scene["best_constant_focal"]
+    assert constant_rows["focal_rel_err"][0] == pytest.approx(0.0, abs=1e-6)
+    assert constant_rows["focal_rel_err"][1:] == pytest.approx(
+        [abs(focals[0] - f) / f for f in focals[1:]], rel=1e-5
+    )
+    # The true focal with the PCM's depth: the true-intrinsics row's cloud on scene 0.
+    assert constant_rows["point_rmse"][0] == pytest.approx(
+        per_scene["true_intrinsics"]["point_rmse"][0], rel=1e-5
+    )
+    # The identity's shift is 0, so its error is |Delta*|; the constant's is |0.3 - Delta*|.
+    for truth, error in zip(per_scene["no_recovery"]["shift_err"],
+                            per_scene["constant_focal_and_shift"]["shift_err"]):  # fmt: skip
+        assert min(abs(abs(0.3 - sign * truth) - error) for sign in (1, -1)) < 1e-6
+    assert mean["best_constant_focal"]["focal_rel_err"] == pytest.approx(
+        np.mean([abs(focals[0] - f) / f for f in focals]), rel=1e-5
+    )
+
+
+def test_the_best_constant_minimises_the_mean_relative_error():
+    rng = np.random.default_rng(0)
+    values = rng.uniform(30.0, 90.0, size=41)
+    best = best_constant(values, relative=True)
+    grid = np.linspace(20.0, 100.0, 80001)
+    costs = np.abs(grid[:, None] - values[None]) / values[None]
+    assert np.mean(np.abs(best - values) / values) <= costs.mean(1).min() + 1e-12
+    # 1/v weights pull it below the plain median; without them it is the median.
+    assert best < np.median(values)
+    assert best_constant(values, relative=False) == np.median(values)
+    assert best_constant([2.0, 4.0], relative=True) == 2.0  # weights 1/2 > 1/4
+    with pytest.raises(ValueError):
+        best_constant([1.0, -1.0], relative=True)
+
+
+def _scenes(split: str, num: int):
+    dataset = build_dataset("synthetic", None, split, num=num, size=SIZE, seed=0, geometry=False)
+    samples = [dataset[i] for i in range(num)]
+    depth = torch.stack([s["target"] for s in samples])
+    mask = torch.stack([s["mask"] for s in samples])
+    return depth, mask, torch.stack([s["intrinsics"][0, 0] for s in samples]).float()
+
+
+def _seed(value: int) -> torch.Generator:
+    return torch.Generator().manual_seed(value)
+
+
+def test_a_trained_pcm_recovers_held_out_focals_better_than_any_constant():
+    """Fresh perturbations of 32 training scenes each step; scored on 32 held-out val scenes
+    against the identity (the given focal) and the best constant ``1 / alpha`` of the training
+    perturbations. Measured: identity 0.185, constant 0.189, trained 0.127-0.128 (seeds 1, 2)."""
+    torch.manual_seed(0)
+    depth, mask, focal = _scenes("train", 32)
+    held_depth, held_mask, held_focal = _scenes("val", 32)
+    test_pair = pcm_training_pair(held_depth, held_focal, held_mask, generator=_seed(1))
     pcm = PCM(**TINY_PCM, seed=0)
     optimiser = torch.optim.Adam(pcm.parameters(), lr=1e-2)
 
     def focal_error() -> float:
         pcm.eval()
         with torch.no_grad():
-            recovered = pair["focal_px"] / pcm.focal_scale(pair["depth_norm"], pair["focal_px"])
+            scale = pcm.focal_scale(test_pair["depth_norm"], test_pair["focal_px"])
         pcm.train()
-        return float(focal_relative_error(recovered, focal).mean())
+        return float(focal_relative_error(test_pair["focal_px"] / scale, held_focal).mean())
 
-    before = focal_error()
-    for _ in range(60):
+    given = [pcm_training_pair(depth, focal, mask, generator=_seed(5 + i)) for i in range(10)]
+    ratios = torch.cat([focal / p["focal_px"] for p in given])  # recovered = f_given * c
+    constant = best_constant(ratios.tolist(), relative=False)
+    constant_error = float(
+        focal_relative_error(test_pair["focal_px"] * constant, held_focal).mean()
+    )
+    identity_error = focal_error()
+    generator = _seed(0)
+    for _ in range(200):
+        pick = torch.randint(0, 32, (8,), generator=generator)
+        pair = pcm_training_pair(depth[pick], focal[pick], mask[pick], generator=generator)
         loss = pcm_loss(pcm(pair["depth_norm"], pair["focal_px"]), pair).mean()
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
     after = focal_error()
-    print(f"\nrecovered focal error {before:.3f} -> {after:.3f}")
-    assert after < 0.5 * before
+    print(f"\nheld-out focal error: identity {identity_error:.3f}, constant "
+          f"{constant_error:.3f}, trained {after:.3f}")  # fmt: skip
+    assert after < 0.8 * min(identity_error, constant_error)
 
 
 def test_predict_focal_auto_writes_the_pcm_focal(tmp_path):

@@ -11,7 +11,6 @@ from gp2.data import build_dataset
 from gp2.evaluation import (
     DatasetEvaluator,
     PredictionWriter,
-    evaluate_model,
     evaluate_predictions,
     file_predictor,
     get_protocol,
@@ -21,8 +20,7 @@ from gp2.evaluation import (
     score_prediction,
     scoring,
 )
-from gp2.evaluation.planarity import planarity_error
-from gp2.evaluation.scoring import Frame, align_prediction, frame_prediction, prepare_sample
+from gp2.evaluation.scoring import Frame, frame_prediction, prepare_sample
 from gp2.fileio import orphaned_temp_files
 from gp2.models.inference import network_input_size
 from gp2.structures import Alignment
@@ -170,36 +168,50 @@ def test_dataset_evaluator_reset_process_evaluate():
     assert evaluator.evaluate()["num_samples"] == 0
 
 
-def test_evaluate_model_with_a_planarity_hook_matches_the_per_sample_path():
-    torch.manual_seed(0)
-    model = models.build_model("tiny_lrn")
+def _planes_of(predict):
     dataset = build_dataset("synthetic", None, "test", **SYNTHETIC)
-    result = evaluate_model(
-        model, dataset, progress=False, short_side=64, row_hooks=[planarity_row], return_rows=True
-    )
-    protocol = get_protocol("synthetic")
-    predictor = model_predictor(model.eval(), "cpu", 64)
-    for i, row in enumerate(result["rows"]):
-        sample = prepare_sample(dataset[i], protocol)
-        prediction = predictor([sample])[0]
-        assert row == score_prediction(prediction, "log_depth", sample, protocol, [planarity_row])
-        aligned, _, valid = align_prediction(prediction, "log_depth", sample, protocol)
-        planes = planarity_error(
-            aligned[Alignment.SCALE][0, 0],
-            sample["intrinsics"],
-            sample["plane_id"][0],
-            valid[0, 0],
-            sample["normals"],
+    return evaluate_predictions(
+        dataset, predict, "log_depth", "synthetic", progress=False, return_rows=True,
+        row_hooks=[planarity_row],
+    )  # fmt: skip
+
+
+def test_the_planarity_columns_measure_geometry_through_the_evaluator():
+    """Through the whole evaluator: a prediction right up to scale keeps every true plane
+    planar and every angle; a disparity shift keeps planes planar (a projective map) but turns
+    them; noise breaks planarity."""
+
+    def scaled(samples):
+        return [torch.log(3.0 * s["target"].clamp_min(1e-6)) for s in samples]
+
+    def shifted(samples):
+        disparity = [1.0 / s["target"].clamp_min(1e-6) for s in samples]
+        return [-torch.log(d + 0.5 * d[s["mask"]].median()) for d, s in zip(disparity, samples)]
+
+    def noisy(samples):
+        g = torch.Generator().manual_seed(0)
+        return [torch.log(s["target"].clamp_min(1e-6)) + 0.05 * torch.randn(
+            s["target"].shape, generator=g) for s in samples]  # fmt: skip
+
+    exact = _planes_of(scaled)
+    assert len(exact["rows"]) == 3
+    for row in exact["rows"]:
+        assert row["scale_planarity"] < 1e-4 and row["scale_normal_err_deg"] < 0.1
+        assert row["scale_right_angle_err_deg"] < 0.1
+    bent = _planes_of(shifted)
+    for row in bent["rows"]:
+        assert row["scale_planarity"] < 1e-4  # still planes
+        assert row["scale_normal_err_deg"] > 5.0  # but turned: the shift the alignment keeps
+    assert bent["extra"]["scale_right_angle_err_deg"] > 5.0
+    rough = _planes_of(noisy)
+    assert all(row["scale_planarity"] > 1e-3 for row in rough["rows"])
+    for summary in (exact, bent, rough):  # the summary is the mean over the rows
+        assert summary["extra"]["scale_planarity"] == pytest.approx(
+            np.mean([r["scale_planarity"] for r in summary["rows"]]), rel=1e-12
         )
-        assert row["scale_planarity"] == planes["planarity"] is not None
-        assert row["scale_normal_err_deg"] == planes["normal_err_deg"]
-        assert row["scale_right_angle_err_deg"] is not None
-    assert set(result["extra"]) == {
-        "shift_cost",
-        "scale_right_angle_err_deg",
-        "scale_planarity",
-        "scale_normal_err_deg",
-    }
+    assert set(exact["extra"]) == {
+        "shift_cost", "scale_right_angle_err_deg", "scale_planarity", "scale_normal_err_deg",
+    }  # fmt: skip
 
 
 def test_saved_predictions_reproduce_the_run(tmp_path):
