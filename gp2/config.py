@@ -27,7 +27,7 @@ from typing import Any, Literal, TypeVar
 
 import yaml
 
-from gp2.errors import ConfigError
+from gp2.errors import ConfigError, capped
 from gp2.fileio import write_text_atomic
 from gp2.provenance import provenance_lines
 
@@ -54,13 +54,13 @@ class DatasetSpec:
     root: str | None = None
     """This entry's folder, overriding ``data.roots`` (two folders of one adapter in a mix)."""
     weight: float = 1.0
-    """Relative sampling probability within the mixture (> 0, finite)."""
+    """Relative sampling probability within the mixture, in (0, inf)."""
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Extra keyword arguments of ``build_dataset`` (supervision, uts_ratio, num, size, ...)."""
     protocol: str | None = None
     """Evaluation protocol name (``gp2.evaluation.PROTOCOLS``); eval sets only."""
     max_samples: int | None = None
-    """Evaluate on at most this many samples; eval sets only."""
+    """Evaluate on at most this many samples (>= 1, or null for all); eval sets only."""
 
 
 @_section
@@ -73,17 +73,21 @@ class DataConfig:
     """Dataset name -> folder as extracted (null: needs no root, e.g. procedural synthetic).
     Datasets not listed use $GP2_DATA_ROOT/<name>."""
     crop_size: tuple[int, int] = (384, 384)
-    """Training crop (H, W) in pixels; multiples of 32."""
+    """Training crop (H, W) in pixels; positive multiples of 32."""
     hflip: float = 0.5
-    """Probability of a horizontal flip."""
+    """Probability of a horizontal flip, in [0, 1]."""
     transform: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Further keyword arguments of ``build_train_transform`` (scale/color jitter, ...)."""
     num_workers: int = 0
-    """DataLoader worker processes per rank (0: load in the training process)."""
+    """DataLoader worker processes per rank, >= 0 (0: load in the training process)."""
+    loader_timeout_s: float = 600.0
+    """With workers: a batch that takes longer than this many seconds stops the training with
+    an error naming the worker and its state (stopped, waiting on the disk, ...), in [0, inf)
+    (0: wait forever)."""
     on_error: Literal["skip", "raise"] = "skip"
     """Unreadable training sample: skip it (and count it) or raise."""
     max_skip_fraction: float = 0.01
-    """Abort when more than this share of a dataset's samples could not be read."""
+    """Abort when more than this share of a dataset's samples could not be read, in [0, 1]."""
 
 
 @_section
@@ -113,7 +117,7 @@ class LossConfig:
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Extra keyword arguments of ``build_loss``."""
     min_valid: int = 10
-    """Images with fewer valid pixels do not count in the batch mean."""
+    """Images with fewer valid pixels do not count in the batch mean (>= 0)."""
 
 
 @_section
@@ -124,26 +128,26 @@ class OptimConfig:
     """Registered optimizer (``gp2.engine.optim.OPTIMIZERS``, timm's names): ``lookahead_radam``,
     ``sgd``, ``adamw``, ..."""
     lr: float = 1e-3
-    """Peak learning rate."""
+    """Peak learning rate, in (0, inf)."""
     weight_decay: float = 0.0
-    """Weight decay (not applied to biases and norm layers)."""
+    """Weight decay (not applied to biases and norm layers), in [0, inf)."""
     momentum: float = 0.9
-    """Momentum (SGD only)."""
+    """Momentum (SGD only), in [0, 1)."""
     grad_clip: float = 0.0
-    """Clip the global gradient norm to this value (0: off)."""
+    """Clip the global gradient norm to this value, in [0, inf) (0: off)."""
     scheduler: str = "constant"
     """Learning-rate schedule after warm-up (``gp2.engine.optim.SCHEDULES``): ``constant``,
     ``cosine``, ``multistep``."""
     warmup_steps: int = 0
-    """Linear warm-up steps from ``warmup_start`` x lr to lr."""
+    """Linear warm-up steps from ``warmup_start`` x lr to lr (>= 0)."""
     warmup_start: float = 0.1
-    """Warm-up start as a fraction of lr."""
+    """Warm-up start as a fraction of lr, in [0, 1]."""
     milestones: tuple[int, ...] = ()
-    """Steps at which ``multistep`` multiplies the lr by ``decay``."""
+    """Steps at which ``multistep`` multiplies the lr by ``decay`` (each >= 1)."""
     decay: float = 0.1
-    """Multiplicative lr decay at each milestone."""
+    """Multiplicative lr decay at each milestone, in (0, 1]."""
     min_lr_ratio: float = 0.0
-    """Final lr of ``cosine`` as a fraction of lr."""
+    """Final lr of ``cosine`` as a fraction of lr, in [0, 1]."""
 
 
 @_section
@@ -151,45 +155,48 @@ class TrainConfig:
     """The step loop, precision, checkpoints and logging."""
 
     max_steps: int
-    """Optimizer steps to train for (the loop counts steps, not epochs)."""
+    """Optimizer steps to train for, >= 1 (the loop counts steps, not epochs)."""
     run_dir: str
     """Output folder: config.yaml, last.pt, best.pt, step_*.pt, tensorboard events."""
     batch_size: int = 24
-    """Global batch size (split evenly across DDP ranks)."""
+    """Global batch size, >= 1 (split evenly across DDP ranks)."""
     seed: int = 0
-    """Seed of model init, sampler and augmentation (each rank adds its rank)."""
+    """Seed of model init, sampler and augmentation (each rank adds its rank), in [0, 2**63)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """auto: CUDA when available."""
     num_threads: int = 0
-    """torch intra-op CPU threads of the training process (0: torch's default)."""
+    """torch intra-op CPU threads of the training process, >= 0 (0: torch's default)."""
     precision: Precision = "fp32"
     """Autocast dtype; fp16 adds a GradScaler. Losses always run in fp32."""
     log_every: int = 50
-    """Steps between scalar logs. Only these steps read the device: the loss terms, the
+    """Steps between scalar logs (>= 0). Only these steps read the device: the loss terms, the
     gradient norm and the non-finite flags wait there (docs/design.md §7), so a skipped step is
     counted, and ``max_consecutive_nonfinite`` aborts, up to ``log_every - 1`` steps late (at
     most 1000 when ``log_every`` is 0 or larger; checkpoints and the end of the run read them
     too). The logged numbers and the abort message are those of the step it happened at."""
     image_every: int = 1000
-    """Steps between tensorboard image logs (0: off)."""
+    """Steps between tensorboard image logs, >= 0 (0: off)."""
     save_every: int = 1000
-    """Steps between checkpoints (last.pt is also written at the end and on SIGTERM)."""
+    """Steps between checkpoints, >= 0 (0: none; last.pt is also written at the end and on
+    SIGTERM/SIGINT)."""
     keep_last: int = 3
-    """How many step_*.pt checkpoints to keep besides last.pt and best.pt (0: none)."""
+    """How many step_*.pt checkpoints to keep besides last.pt and best.pt, >= 0 (0: none)."""
     resume: str = "auto"
-    """auto: continue from run_dir/last.pt if it exists (or, when it is corrupt, the newest
-    readable step_*.pt); never: start fresh; or a .pt path."""
+    """auto: continue from run_dir/last.pt if it exists (or, when it is missing or corrupt,
+    the newest readable step_*.pt of the same run); never: start a new run, refused when
+    run_dir holds one (a run directory holds one run's history); archive: move the run files
+    already there into run_dir/archive/<time>/, then start a new run; or a .pt path."""
     resume_changes: Literal["refuse", "allow"] = "refuse"
     """A resumed checkpoint recorded another config (beyond run length and logging): refuse,
     listing the changed keys, or allow and apply the new settings (the new lr goes into the
     optimizer)."""
     max_consecutive_nonfinite: int = 20
-    """Abort after this many consecutive steps with a non-finite loss or gradient (each such
-    step leaves the weights as they were; noticed at the next log, see ``log_every``)."""
+    """Abort after this many consecutive steps with a non-finite loss or gradient, >= 1 (each
+    such step leaves the weights as they were; noticed at the next log, see ``log_every``)."""
     stop_check_every: int = 10
     """Under DDP, steps between the ranks' agreement on a SIGTERM/SIGINT (an all-reduce the
-    host waits for): a signal ends the run at the next multiple. One process checks its own
-    flag every step, at no cost."""
+    host waits for), >= 1: a signal ends the run at the next multiple. One process checks its
+    own flag every step, at no cost, and also stops a wait for data at once."""
     progress: bool = True
     """Show a tqdm progress bar (rank 0)."""
 
@@ -201,14 +208,15 @@ class EvalConfig:
     sets: tuple[DatasetSpec, ...] = ()
     """Evaluation datasets (with ``protocol``)."""
     every: int = 0
-    """Steps between validations (0: only after the last step)."""
+    """Steps between validations, >= 0 (0: only after the last step)."""
     best_metric: str = "scale/delta1_err"
     """``<alignment>/<metric>`` (alignment ``scale`` or ``scale_shift``) averaged over the sets;
     lower is better."""
     batch_size: int = 1
-    """Evaluation batch size."""
+    """Evaluation batch size, >= 1."""
     short_side: int = 384
-    """Network input: the image's shorter side is resized to this (multiple of 32)."""
+    """Network input: the image's shorter side is resized to this (a positive multiple of
+    32)."""
 
 
 @_section
@@ -251,7 +259,7 @@ def find_config(name_or_path: str | Path) -> Path:
     known = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
     close = difflib.get_close_matches(Path(str(name_or_path)).stem, known, n=1)
     hint = f" Did you mean {close[0]!r}?" if close else ""
-    raise ConfigError(f"config {str(name_or_path)!r} not found in . or {CONFIG_DIR}.{hint}")
+    raise ConfigError(f"config {capped(str(name_or_path))} not found in . or {CONFIG_DIR}.{hint}")
 
 
 def load_config(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
@@ -331,7 +339,7 @@ def parse_override(item: str) -> tuple[str, Any]:
     key, sep, raw = item.partition("=")
     if not sep or not key.strip():
         raise ConfigError(
-            f"override {item!r} is not of the form key=value (e.g. train.max_steps=200)"
+            f"override {capped(item)} is not of the form key=value (e.g. train.max_steps=200)"
         )
     return key.strip(), yaml.safe_load(raw) if raw.strip() else None
 
@@ -467,11 +475,13 @@ def _convert(value: Any, hint: Any, key: str, origins: dict[str, str]) -> Any:
                 continue
         raise _type_error(key, hint, value, origins)
     if origin is Literal:
-        if value not in args:
-            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
+        if not isinstance(value, (str, int, float, bool, type(None))) or value not in args:
+            text = value if isinstance(value, str) else ""
+            close = difflib.get_close_matches(text[:200], [str(a) for a in args], n=1)
             hint_text = f" Did you mean {close[0]!r}?" if close else ""
             raise ConfigError(
-                f"{key}: {value!r} is not one of {list(args)} ({_where(key, origins)}).{hint_text}"
+                f"{key}: {capped(value)} is not one of {list(args)} ({_where(key, origins)})."
+                f"{hint_text}"
             )
         return value
     if origin is tuple:
@@ -515,7 +525,8 @@ def _convert_section(value: Any, cls: type, key: str, origins: dict[str, str]) -
     for name in value:
         if name not in fields:
             full = f"{key}.{name}" if key else str(name)
-            close = difflib.get_close_matches(str(name), list(fields), n=1, cutoff=0.5)
+            full = full if len(full) <= 200 else full[:197] + "..."  # a key is user data too
+            close = difflib.get_close_matches(str(name)[:200], list(fields), n=1, cutoff=0.5)
             hint = f" Did you mean {(key + '.' if key else '') + close[0]!r}?" if close else ""
             raise ConfigError(
                 f"unknown config key {full!r} in {_where(full, origins)}.{hint} "
@@ -541,35 +552,85 @@ def _convert_section(value: Any, cls: type, key: str, origins: dict[str, str]) -
 def _type_error(key: str, hint: Any, value: Any, origins: dict[str, str]) -> ConfigError:
     return ConfigError(
         f"config key {key!r} ({_where(key, origins)}) must be {_type_name(hint)}, "
-        f"got {type(value).__name__} {value!r}"
+        f"got {type(value).__name__} {capped(value)}"
     )
 
 
+# Allowed ranges of the numeric keys: (low, high, low open, high open); None is unbounded.
+# Each value must also be finite (NaN and inf slip through comparisons or poison the run).
+_RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
+    "data.hflip": (0, 1, False, False),
+    "data.num_workers": (0, None, False, False),
+    "data.loader_timeout_s": (0, None, False, False),
+    "data.max_skip_fraction": (0, 1, False, False),
+    "loss.min_valid": (0, None, False, False),
+    "optim.lr": (0, None, True, False),
+    "optim.weight_decay": (0, None, False, False),
+    "optim.momentum": (0, 1, False, True),
+    "optim.grad_clip": (0, None, False, False),
+    "optim.warmup_steps": (0, None, False, False),
+    "optim.warmup_start": (0, 1, False, False),
+    "optim.decay": (0, 1, True, False),
+    "optim.min_lr_ratio": (0, 1, False, False),
+    "train.max_steps": (1, None, False, False),
+    "train.batch_size": (1, None, False, False),
+    "train.seed": (0, 2**63, False, True),
+    "train.num_threads": (0, None, False, False),
+    "train.log_every": (0, None, False, False),
+    "train.image_every": (0, None, False, False),
+    "train.save_every": (0, None, False, False),
+    "train.keep_last": (0, None, False, False),
+    "train.max_consecutive_nonfinite": (1, None, False, False),
+    "train.stop_check_every": (1, None, False, False),
+    "eval.every": (0, None, False, False),
+    "eval.batch_size": (1, None, False, False),
+}
+
+
+def _interval(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+    if high is None:
+        return f"> {low}" if low_open else f">= {low}"
+    return f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+
+
+def check_range(key: str, value: float, low: float | None, high: float | None,
+                low_open: bool = False, high_open: bool = False) -> None:  # fmt: skip
+    """``ConfigError`` naming ``key`` and its allowed range unless ``value`` is finite and in
+    it (``None`` bounds are open ends)."""
+    ok = math.isfinite(value)
+    ok = ok and (low is None or (value > low if low_open else value >= low))
+    ok = ok and (high is None or (value < high if high_open else value <= high))
+    if not ok:
+        finite = "finite and " if isinstance(value, float) else ""
+        raise ConfigError(
+            f"{key} must be {finite}{_interval(low, high, low_open, high_open)}, got {value!r}"
+        )
+
+
 def _check_consistency(cfg: Config) -> None:
-    """Cross-field checks: each message names the key and the fix."""
+    """Range and cross-field checks: each message names the key and its allowed values."""
     if not cfg.data.train:
         raise ConfigError("data.train is empty: list at least one dataset")
-    for i, spec in enumerate(cfg.data.train):
-        if not (spec.weight > 0 and spec.weight < float("inf")):
-            raise ConfigError(f"data.train.{i}.weight ({spec.name}) must be finite and > 0")
-    for name, value in (
-        ("train.max_steps", cfg.train.max_steps),
-        ("train.batch_size", cfg.train.batch_size),
-        ("train.stop_check_every", cfg.train.stop_check_every),
+    for key, bounds in _RANGES.items():
+        section, name = key.split(".")
+        check_range(key, getattr(getattr(cfg, section), name), *bounds)
+    for key, specs in (("data.train", cfg.data.train), ("eval.sets", cfg.eval.sets)):
+        for i, spec in enumerate(specs):
+            check_range(f"{key}.{i}.weight ({spec.name})", spec.weight, 0, None, True)
+            if spec.max_samples is not None:
+                check_range(f"{key}.{i}.max_samples ({spec.name})", spec.max_samples, 1, None)
+    for key, sizes in (
+        ("data.crop_size", cfg.data.crop_size),
+        ("eval.short_side", (cfg.eval.short_side,)),
     ):
-        if value <= 0:
-            raise ConfigError(f"{name} must be > 0, got {value}")
-    for name, value in (
-        ("data.num_workers", cfg.data.num_workers),
-        ("train.num_threads", cfg.train.num_threads),
-    ):
-        if value < 0:
-            raise ConfigError(f"{name} must be >= 0, got {value}")
-    if not (math.isfinite(cfg.optim.lr) and cfg.optim.lr > 0):
-        raise ConfigError(f"optim.lr must be finite and > 0, got {cfg.optim.lr}")
-    if any(size % 32 for size in cfg.data.crop_size):
-        raise ConfigError(f"data.crop_size {cfg.data.crop_size} must be multiples of 32")
-    if not 0.0 <= cfg.data.max_skip_fraction <= 1.0:
-        raise ConfigError("data.max_skip_fraction must be in [0, 1]")
+        if any(size <= 0 or size % 32 for size in sizes):
+            value = sizes if len(sizes) > 1 else sizes[0]
+            raise ConfigError(f"{key} must be positive multiples of 32, got {value}")
+    for i, milestone in enumerate(cfg.optim.milestones):
+        check_range(f"optim.milestones.{i}", milestone, 1, None)
+    if list(cfg.optim.milestones) != sorted(set(cfg.optim.milestones)):
+        raise ConfigError(
+            f"optim.milestones must increase strictly, got {list(cfg.optim.milestones)}"
+        )
     if cfg.optim.scheduler == "multistep" and not cfg.optim.milestones:
         raise ConfigError("optim.scheduler=multistep needs optim.milestones (steps)")

@@ -1,12 +1,32 @@
 """The error classes of gp2, on the ground floor: every module may raise them, and ``gp2.cli``
 maps them to one-line messages and exit codes without importing the modules that raise them.
 
-Each message names the file or key at fault and the fix, on one line.
+Each message names the file or key at fault and the fix, on one line, and formats user data
+only through :func:`capped`.
 """
 
 from __future__ import annotations
 
+import reprlib
 from pathlib import Path
+from typing import Any
+
+MAX_SHOWN_CHARS = 160  # what a message shows of one user value
+_REPR = reprlib.Repr()
+# A YAML alias bomb is a few shared lists nested deep: a bounded depth and width keeps its repr
+# a few hundred elements however many it expands to.
+_REPR.maxlevel = 3
+_REPR.maxdict = _REPR.maxlist = _REPR.maxtuple = _REPR.maxset = 6
+_REPR.maxstring = _REPR.maxother = MAX_SHOWN_CHARS
+
+
+def capped(value: Any, limit: int = MAX_SHOWN_CHARS, *, quoted: bool = True) -> str:
+    """``repr(value)`` as an error message may show it: at most ``limit`` characters, and
+    never expanding more than a few levels and elements of nested data (``...`` marks what
+    is left out), so a message about huge or hostile input costs no time or memory. A string
+    with ``quoted=False`` is shown as it is (a path, a name), only shortened."""
+    text = value if isinstance(value, str) and not quoted else _REPR.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ConfigError(ValueError):

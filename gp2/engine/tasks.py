@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import Dataset
 
-from gp2.errors import ConfigError, TrainingError
+from gp2.errors import ConfigError, TrainingError, capped
 from gp2.evaluation import evaluate_model
 from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset
@@ -93,7 +93,9 @@ class DepthTask(Task):
 
     def check_config(self) -> None:
         if self.options:
-            raise ConfigError(f"task.options: the depth task takes none, got {self.options}")
+            raise ConfigError(
+                f"task.options: the depth task takes none, got {capped(self.options)}"
+            )
         cfg, points = self.cfg, False
         alignment, _, metric = cfg.eval.best_metric.partition("/")
         if alignment not in {a.value for a in Alignment} or not metric:
@@ -225,7 +227,7 @@ class PcmTask(Task):
         if options or focal_space not in FOCAL_LOSS_SPACES:
             raise ConfigError(
                 f"loss.options: the pcm loss takes only focal_space "
-                f"({' or '.join(FOCAL_LOSS_SPACES)}), got {self.cfg.loss.options}"
+                f"({' or '.join(FOCAL_LOSS_SPACES)}), got {capped(self.cfg.loss.options)}"
             )
         return PcmLoss(self.cfg.loss.min_valid, focal_space)
 
