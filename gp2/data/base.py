@@ -22,6 +22,7 @@ from typing import Any, ClassVar, Literal, Protocol
 import numpy as np
 import torch
 
+from gp2.data.io import check_regular_file
 from gp2.data.manifest import read_manifest, resolve_manifest
 from gp2.errors import PathEscapeError, SampleReadError
 from gp2.geometry import depth_to_disparity
@@ -148,8 +149,12 @@ class DepthDataset(torch.utils.data.Dataset):
 
     def path(self, row: dict[str, str], column: str) -> Path:
         """Path of ``column`` in ``row`` under the root; ``PathEscapeError`` when the manifest's
-        name would reach outside it (``..``, absolute, a symlink out; ``gp2.paths``)."""
-        return contained(self.root or Path("."), row[column], f"{self.name} {column}")
+        name would reach outside it (``..``, absolute, a symlink out; ``gp2.paths``), a
+        ``SampleReadError`` when it names something other than a regular file (a FIFO or a
+        device would block or never end a read)."""
+        path = contained(self.root or Path("."), row[column], f"{self.name} {column}")
+        check_regular_file(path)
+        return path
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -225,9 +230,14 @@ class DepthDataset(torch.utils.data.Dataset):
             if not (exists and self.root is not None):
                 check_relative_name(row[column], f"{self.name} {column}")
                 return
-            file = self.path(row, column)
+            file = contained(self.root, row[column], f"{self.name} {column}")
+            check_regular_file(file)
         except PathEscapeError as err:
             raise PathEscapeError(f"{where}: {err}") from None
+        except SampleReadError as err:
+            raise SampleReadError(err.path, f"{where} ({column}): {err.reason}") from None
+        except OSError as err:  # e.g. a name too long for the file system
+            raise OSError(err.errno, f"{where} ({column}): {err.strerror}", str(file)) from None
         if not file.exists():
             raise FileNotFoundError(
                 f"{where} ({column}): {file} is missing. Is the download complete? "

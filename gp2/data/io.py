@@ -16,6 +16,8 @@ it with ``gp2.data.transforms.reduce_maps``. Depth-like files are never decoded 
 from __future__ import annotations
 
 import contextlib
+import os
+import stat
 import struct
 from collections.abc import Iterator
 from contextvars import ContextVar
@@ -38,8 +40,35 @@ _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 _JPEG_STANDALONE = frozenset(range(0xD0, 0xD8)) | {0x01}  # RSTn, TEM: no length field
 
 
+def check_regular_file(path: str | Path) -> None:
+    """Nothing when ``path`` is a regular file, a folder (opening one fails at once) or absent
+    (the reader then says it is missing); a ``SampleReadError`` naming what else it is
+    (symlinks followed): a read from a FIFO blocks until someone writes to it, one from a
+    device may never end."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        kind = _FILE_KINDS.get(stat.S_IFMT(mode), "not a regular file")
+        raise SampleReadError(
+            path,
+            f"is {kind}, not a regular file; a manifest may only name files (replace it "
+            f"by the file, or re-run make_manifest.py)",
+        )
+
+
+_FILE_KINDS = {
+    stat.S_IFIFO: "a FIFO (named pipe)",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+}
+
+
 def _require_file(path: str | Path) -> Path:
     path = Path(path)
+    check_regular_file(path)
     if not path.is_file():
         raise SampleReadError(path, "file does not exist")
     return path
@@ -115,6 +144,7 @@ def jpeg_size(path: str | Path) -> tuple[int, int] | None:
     """``(height, width)`` from a JPEG's frame header; None for anything else (or a file too
     broken to say, which the decoder then reports)."""
     try:
+        check_regular_file(path)
         with open(path, "rb") as f:
             if f.read(2) != b"\xff\xd8":
                 return None
@@ -134,7 +164,7 @@ def jpeg_size(path: str | Path) -> tuple[int, int] | None:
                     height, width = struct.unpack(">xHH", f.read(5))
                     return (height, width) if height and width else None
                 f.seek(length - 2, 1)
-    except (OSError, struct.error):
+    except (OSError, struct.error, SampleReadError):
         return None
 
 
