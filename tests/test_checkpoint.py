@@ -24,8 +24,7 @@ def test_save_is_atomic_when_writing_fails(tmp_path, monkeypatch):
     save_checkpoint(path, state(1.0))
 
     def broken_save(obj, f):
-        with open(f, "wb") as handle:
-            handle.write(b"half a file")
+        f.write(b"half a file")
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", broken_save)

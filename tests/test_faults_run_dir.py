@@ -1,4 +1,4 @@
-"""One run per run_dir (gp2.engine.runlock), links to the file just written, SIGTERM, orphans."""
+"""One run per run_dir (gp2.engine.runlock), copies of the file just written, SIGTERM, orphans."""
 
 from __future__ import annotations
 
@@ -53,13 +53,13 @@ def test_step_checkpoints_hold_their_own_step_when_last_pt_is_replaced_meanwhile
     tmp_path, monkeypatch
 ):
     manager = CheckpointManager(tmp_path, keep_last=5)
-    link = checkpoint_module._link_or_copy
+    copy = checkpoint_module._copy
 
     def another_run_writes_first(src, dst):
         save_checkpoint(tmp_path / "last.pt", _state(999))  # the other run's save lands here
-        link(src, dst)
+        copy(src, dst)
 
-    monkeypatch.setattr(checkpoint_module, "_link_or_copy", another_run_writes_first)
+    monkeypatch.setattr(checkpoint_module, "_copy", another_run_writes_first)
     for step in (1, 2, 3):
         assert manager.save(_state(step), step, periodic=True) == manager.step_checkpoints()[-1]
     for step, path in zip((1, 2, 3), manager.step_checkpoints(), strict=True):

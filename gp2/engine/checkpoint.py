@@ -3,13 +3,22 @@
 A checkpoint is a plain dict of tensors and primitive containers, so it loads with
 ``torch.load(weights_only=True)``. It always carries ``"model_config"`` and ``"model"`` (the
 unwrapped state dict), which is all ``gp2.models.load_model`` needs.
+
+A run directory holds one run's history: each checkpoint records the ``run_id`` of the run that
+wrote it (``run.json`` names the directory's run), and retention and the fallback from an
+unreadable ``last.pt`` only ever consider that run's files. ``last.pt``, ``step_*.pt`` and
+``best.pt`` are separate files (copies, never links), so damage to one leaves the others whole.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import random
+import secrets
 import shutil
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -17,16 +26,43 @@ from typing import Any
 import numpy as np
 import torch
 
-from gp2.fileio import atomic_path, load_torch_file, orphaned_temp_files
+from gp2.fileio import atomic_path, load_torch_file, orphaned_temp_files, write_json
 
 LAST = "last.pt"
 BEST = "best.pt"
+RUN_FILE = "run.json"
+ARCHIVE = "archive"
+# What a training writes into its run directory (globs); ``archive`` moves exactly these.
+RUN_FILES = (
+    LAST, BEST, "step_*.pt", RUN_FILE, "config.yaml", "results.json", "skipped.tsv",
+    "events.out.tfevents.*",
+)  # fmt: skip
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
-    """Write ``state`` to ``path`` atomically (``gp2.fileio``): a kill never leaves half."""
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    """Write ``state`` to ``path`` atomically (``gp2.fileio``): a kill never leaves half. A
+    failed write (a full disk, a read-only or too small file system) is an ``OSError`` naming
+    ``path`` with the system's reason; the previous file at ``path`` is left as it was."""
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+            # Through a Python file, so a failed write keeps its errno (torch's own writer
+            # reports only "unexpected pos").
+            torch.save(state, handle)
+    except OSError as err:
+        raise _write_error(err, path) from None
+    except RuntimeError as err:
+        if isinstance(err.__context__, OSError):
+            raise _write_error(err.__context__, path) from None
+        raise
+
+
+def _write_error(err: OSError, path: Path) -> OSError:
+    """``err`` about the checkpoint ``path`` rather than its temp file, errno kept."""
+    reason = f"{err.strerror or err} (writing a checkpoint; the previous {path.name} is intact)"
+    if err.errno is None:
+        return OSError(f"{path}: {reason}")
+    return OSError(err.errno, reason, str(path))
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -37,14 +73,76 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return state
 
 
+def new_run_id() -> str:
+    """A fresh run's id: 12 random hex digits."""
+    return secrets.token_hex(6)
+
+
+def read_run_id(run_dir: str | Path) -> str | None:
+    """The run id ``run_dir/run.json`` records (None without one: a directory of older code)."""
+    path = Path(run_dir) / RUN_FILE
+    if not path.is_file():
+        return None
+    with contextlib.suppress(ValueError, OSError):
+        run_id = json.loads(path.read_text(encoding="utf-8")).get("run_id")
+        return run_id if isinstance(run_id, str) else None
+    return None
+
+
+def write_run_id(run_dir: str | Path, run_id: str | None) -> None:
+    """Record ``run_id`` as the run of ``run_dir`` (``run.json``, atomically)."""
+    write_json(Path(run_dir) / RUN_FILE, {"run_id": run_id})
+
+
+def run_files(run_dir: str | Path) -> list[Path]:
+    """The files of a training run in ``run_dir`` (:data:`RUN_FILES`), sorted; sub-folders,
+    such as the demo's baselines or ``archive/``, are not among them."""
+    folder = Path(run_dir)
+    if not folder.is_dir():
+        return []
+    found = {p for pattern in RUN_FILES for p in folder.glob(pattern) if p.is_file()}
+    return sorted(found)
+
+
+def archive_run(run_dir: str | Path) -> Path | None:
+    """Move the run files of ``run_dir`` into ``run_dir/archive/<local time>/``; returns that
+    folder (None when there was nothing to move)."""
+    files = run_files(run_dir)
+    if not files:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    target = Path(run_dir) / ARCHIVE / stamp
+    suffix = 1
+    while target.exists():  # two archives within one second
+        target = Path(run_dir) / ARCHIVE / f"{stamp}-{suffix}"
+        suffix += 1
+    target.mkdir(parents=True)
+    for file in files:
+        os.replace(file, target / file.name)
+    return target
+
+
+def checkpoint_run_id(path: Path) -> str | None:
+    """The ``run_id`` a checkpoint file records, read without loading its tensors (None for a
+    checkpoint of older code); ``ValueError`` when the file cannot be read."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as err:  # noqa: BLE001 (torch raises many types for a bad file)
+        raise ValueError(f"checkpoint {path} cannot be read ({type(err).__name__})") from None
+    return state.get("run_id") if isinstance(state, dict) else None
+
+
 class CheckpointManager:
     """Saves into ``run_dir``: ``last.pt`` every time, ``step_XXXXXXXX.pt`` (keep ``keep_last``)
-    at periodic saves, ``best.pt`` when asked."""
+    at periodic saves, ``best.pt`` when asked. ``run_id`` is the run the saves belong to:
+    retention and :meth:`load_resumable` leave files of any other run alone."""
 
-    def __init__(self, run_dir: str | Path, keep_last: int = 3) -> None:
+    def __init__(self, run_dir: str | Path, keep_last: int = 3, run_id: str | None = None) -> None:
         self.run_dir = Path(run_dir)
         self.keep_last = keep_last
+        self.run_id = run_id
         self.last_written: Path | None = None
+        self._owners: dict[Path, tuple[tuple[int, int], str | None]] = {}
 
     @property
     def last(self) -> Path:
@@ -55,14 +153,15 @@ class CheckpointManager:
         return self.run_dir / BEST
 
     def save(self, state: dict[str, Any], step: int, *, periodic: bool = False) -> Path:
-        """Write ``last.pt`` (and a kept ``step_*.pt`` copy when ``periodic``); returns the
-        file written. The copies are links to that file, never to whatever ``last.pt`` is by
-        the time of linking."""
+        """Write ``last.pt`` (and, when ``periodic``, first a kept ``step_*.pt`` of which
+        ``last.pt`` is a copy); returns the file written. Only this run's older step files are
+        pruned to ``keep_last``."""
         written = self.last
         if periodic and self.keep_last > 0:
             written = self.run_dir / f"step_{step:08d}.pt"
             save_checkpoint(written, state)
-            _link_or_copy(written, self.last)
+            self._owners[written] = (_signature(written), self.run_id)
+            _copy(written, self.last)
             for old in self.step_checkpoints()[: -self.keep_last]:
                 old.unlink(missing_ok=True)
         else:
@@ -72,15 +171,16 @@ class CheckpointManager:
 
     def save_best(self) -> Path:
         """Make ``best.pt`` a copy of the checkpoint this manager wrote last."""
-        _link_or_copy(self.last_written or self.last, self.best)
+        _copy(self.last_written or self.last, self.best)
         return self.best
 
     def load_resumable(self, map_location: str | torch.device = "cpu") -> tuple[dict, Path]:
-        """``last.pt``, or when it cannot be read the newest loadable ``step_*.pt`` (with a
-        warning naming both); the error about ``last.pt`` when none can be read."""
+        """``last.pt``, or when it is missing or cannot be read the newest loadable
+        ``step_*.pt`` of this run (with a warning naming both); the error about ``last.pt``
+        when there is none."""
         try:
             return load_checkpoint(self.last, map_location), self.last
-        except ValueError as err:
+        except (ValueError, FileNotFoundError) as err:
             for candidate in reversed(self.step_checkpoints()):
                 try:
                     state = load_checkpoint(candidate, map_location)
@@ -101,18 +201,33 @@ class CheckpointManager:
         return orphans
 
     def step_checkpoints(self) -> list[Path]:
-        """The kept ``step_*.pt`` files, oldest first."""
-        return sorted(self.run_dir.glob("step_*.pt"))
+        """This run's kept ``step_*.pt`` files, oldest first (files of another run, and files
+        that cannot be read, are not listed)."""
+        return [p for p in sorted(self.run_dir.glob("step_*.pt")) if self._owner(p) == self.run_id]
+
+    def _owner(self, path: Path) -> str | None | bool:
+        """The run id ``path`` records (cached by size and mtime); False when unreadable."""
+        with contextlib.suppress(OSError):
+            signature = _signature(path)
+            cached = self._owners.get(path)
+            if cached is not None and cached[0] == signature:
+                return cached[1]
+            with contextlib.suppress(ValueError):
+                owner = checkpoint_run_id(path)
+                self._owners[path] = (signature, owner)
+                return owner
+        return False
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
-    # A hard link costs nothing; a later os.replace of last.pt leaves the linked inode intact.
+def _signature(path: Path) -> tuple[int, int]:
+    stat = path.stat()
+    return stat.st_size, stat.st_mtime_ns
+
+
+def _copy(src: Path, dst: Path) -> None:
+    # A copy, not a hard link: damage to one name (a write in place) must not reach the other.
     with atomic_path(dst) as tmp:
-        tmp.unlink(missing_ok=True)  # left by an earlier process of the same pid
-        try:
-            os.link(src, tmp)
-        except OSError:
-            shutil.copyfile(src, tmp)
+        shutil.copyfile(src, tmp)
 
 
 def capture_rng_state() -> dict[str, Any]:

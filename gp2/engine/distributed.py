@@ -65,6 +65,25 @@ def cleanup() -> None:
         dist.destroy_process_group()
 
 
+def wrap_model(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+    """``model`` in ``DistributedDataParallel`` with its gradients kept as views of DDP's
+    buckets from the first step on (``gradient_as_bucket_view``, gradients made before
+    wrapping; zero them with ``set_to_none=False``).
+
+    A gradient that the backward pass makes itself may have other strides than its parameter
+    in dimensions of size 1 (a depthwise ``[C,1,k,k]`` or a ``[O,I,1,1]`` weight under
+    channels_last activations): the same memory layout, but DDP compares strides, copies, and
+    warns on every rank ("Grad strides do not match bucket view strides"). Accumulating into
+    the bucket views instead leaves nothing to compare or copy."""
+    for param in model.parameters():
+        if param.requires_grad and param.grad is None:
+            param.grad = torch.zeros_like(param)  # the parameter's own strides
+    device_ids = [device.index] if device.type == "cuda" else None
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=device_ids, gradient_as_bucket_view=True
+    )
+
+
 def barrier() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.barrier()

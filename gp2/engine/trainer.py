@@ -30,7 +30,6 @@ from tqdm.auto import tqdm
 
 from gp2.config import (
     Config,
-    from_dict,
     resolve_root,
     save_config,
     to_dict,
@@ -43,16 +42,31 @@ from gp2.data.loader import build_train_loader
 from gp2.data.transforms import build_train_transform
 from gp2.engine import distributed
 from gp2.engine.checkpoint import (
+    LAST,
     CheckpointManager,
+    archive_run,
     capture_rng_state,
     load_checkpoint,
+    new_run_id,
+    read_run_id,
     restore_rng_state,
+    run_files,
+    write_run_id,
 )
 from gp2.engine.optim import build_optimizer, build_schedule, check_optim_names
 from gp2.engine.precision import Precision
+from gp2.engine.resume import (
+    FRESH_OPTIMIZER_KEYS,
+    check_training_state,
+    config_changes,
+    format_changes,
+    model_differences,
+    stream_changes,
+    used_run_dir_message,
+)
 from gp2.engine.runlock import RunLock
 from gp2.engine.tasks import build_task
-from gp2.errors import ConfigError, TrainingError
+from gp2.errors import ConfigError, TrainingError, capped
 from gp2.evaluation.report import depth_triptych_rows
 from gp2.fileio import write_json
 from gp2.geometry import disparity_to_depth, log_depth_to_depth
@@ -65,22 +79,12 @@ SKIPPED_FILE = "skipped.tsv"
 MAX_PENDING_STEPS = 1000
 # The non-finite flag a step leaves on the device: 0 (finite), else what was not.
 NONFINITE = {1: "loss", 2: "gradient"}
-# Config keys a resume may change without train.resume_changes=allow: logging and settings no
-# step reads. Dotted prefixes. The run length is not among them: the schedule is built from it,
-# so extending a run is an explicit train.resume_changes=allow.
-RESUMABLE_CHANGES = (
-    "train.run_dir",
-    "train.resume",
-    "train.resume_changes",
-    "train.log_every",
-    "train.image_every",
-    "train.save_every",
-    "train.keep_last",
-    "train.progress",
-    "train.stop_check_every",
-    "eval.every",
-)
 RESULTS_FILE = "results.json"
+
+
+class StopRequested(BaseException):
+    """A SIGTERM/SIGINT that arrived while the loop waited for data: the wait is abandoned (a
+    BaseException, so that no ``except Exception`` in the code waited on swallows it)."""
 
 
 @dataclasses.dataclass
@@ -144,6 +148,7 @@ class Trainer:
         self.loader = self._build_loader()
         self.state = TrainState()
         self._saved_step: int | None = None
+        self.run_id: str | None = None  # set by _resume: a new run's, or the resumed run's
         self.checkpoints = CheckpointManager(self.run_dir, cfg.train.keep_last)
         if self.dist.is_main:
             for orphan in self.checkpoints.remove_orphaned_temp_files():
@@ -159,6 +164,7 @@ class Trainer:
         self.last_metrics: dict[str, Any] = {}
         self.timings: list[tuple[float, float]] = []  # (data wait s, whole step s) per step
         self._stop_signal: int | None = None
+        self._waiting = False  # in a wait a stop signal may abandon (see _next_batch)
         self._window: dict[str, list[float]] = defaultdict(list)
         # Steps not yet read on the host: (step, dataset names, scalar names, device values).
         self._pending: list[tuple[int, list[str], tuple[str, ...], torch.Tensor]] = []
@@ -204,6 +210,7 @@ class Trainer:
             rank=self.dist.rank,
             world_size=self.dist.world_size,
             pin_memory=self.device.type == "cuda",  # for the non_blocking copies of _to_device
+            timeout_s=data.loader_timeout_s,
         )
 
     def _build_eval_sets(self) -> dict[str, Dataset]:
@@ -225,8 +232,7 @@ class Trainer:
                 raise ConfigError("model.sync_bn=true needs CUDA devices; set model.sync_bn=false")
             # Reuses the Parameter objects, so the optimizer built above still holds them.
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
-        device_ids = [self.device.index] if self.device.type == "cuda" else None
-        return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids)
+        return distributed.wrap_model(self.model, self.device)
 
     # --- the loop --------------------------------------------------------------------------
 
@@ -250,6 +256,7 @@ class Trainer:
     def _fit(self) -> dict[str, Any]:
         cfg = self.cfg.train
         if self.dist.is_main:
+            write_run_id(self.run_dir, self.run_id)
             save_config(self.cfg, self.run_dir / "config.yaml", [self._weights_note()])
             self.writer = SummaryWriter(log_dir=str(self.run_dir))
         iterator = iter(self.loader)
@@ -263,12 +270,8 @@ class Trainer:
         with self._catch_signals(), bar:
             while self.state.step < cfg.max_steps:
                 start = time.perf_counter()
-                try:
-                    batch = next(iterator)
-                except Exception:
-                    # Ctrl-C also reaches loader workers, which then die mid-fetch.
-                    if self._stop_signal is None:
-                        raise
+                batch = self._next_batch(iterator)
+                if batch is None:
                     return self._interrupted()
                 data_wait = time.perf_counter() - start
                 result = self.train_step(batch)
@@ -284,6 +287,28 @@ class Trainer:
         if self.cfg.eval.sets and not self._should(self.cfg.eval.every):
             self.validate()  # the last step's model is always evaluated
         return self._summary(interrupted=False)
+
+    def _next_batch(self, iterator) -> Batch | None:
+        """The next batch, or None when a SIGTERM/SIGINT came first or during the wait for it
+        (in one process a stop abandons the wait: a stalled read or a stopped worker must not
+        keep the run from saving; under DDP the ranks stop together at an agreed step)."""
+        taken = self.loader.num_batches
+        try:
+            try:
+                self._waiting = not self.dist.enabled
+                if self._stop_signal is not None and not self.dist.enabled:
+                    raise StopRequested
+                return next(iterator)
+            finally:
+                self._waiting = False
+        except StopRequested:
+            pass
+        except Exception:
+            if self._stop_signal is None:  # a loader worker lost to the signal, or a real error
+                raise
+        self.loader.disarm()  # the stop may have cut the loader's own clean-up short
+        self.loader.rewind(taken)  # a batch handed out as the signal landed was never used
+        return None
 
     def _weights_note(self) -> str:
         """Which initial weights the model loaded (``pretrained_info``, set by
@@ -311,7 +336,8 @@ class Trainer:
         ``scalars``, ``per_image`` and ``log_depth`` are device tensors, ``nonfinite`` a 0-dim
         one (see ``NONFINITE``); on a non-finite step the update is a no-op on the device."""
         image, target, mask, is_uts = self._to_device(batch)
-        self.optimizer.zero_grad(set_to_none=True)
+        # Under DDP the gradients stay views of its buckets (distributed.wrap_model): zeroed.
+        self.optimizer.zero_grad(set_to_none=not self.dist.enabled)
         per_image, terms, outputs = self.task.forward(
             self.ddp_model, self.loss_fn, batch, image, target, mask, is_uts,
             self.precision.autocast,
@@ -538,6 +564,7 @@ class Trainer:
             "loader": distributed.all_gather_objects(self.loader.state_dict()),
             "rng": distributed.all_gather_objects(capture_rng_state()),
             "world_size": self.dist.world_size,
+            "run_id": self.run_id,
             "config": to_dict(self.cfg),
             # What inference should feed the network by default: the size it was trained and
             # validated at (``gp2.models.io`` reads it).
@@ -547,25 +574,43 @@ class Trainer:
             },
         }
 
-    def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
-        """Inverse of :meth:`state_dict`, for this rank."""
-        if dict(state["model_config"]) != dict(self.model.config):
+    def load_state_dict(
+        self,
+        state: dict[str, Any],
+        source: str = "checkpoint",
+        *,
+        optimizer: bool = True,
+        same_stream: bool = True,
+    ) -> None:
+        """Inverse of :meth:`state_dict`, for this rank. ``optimizer=False`` keeps the freshly
+        built optimizer's state (its moments would not fit a changed optimizer);
+        ``same_stream=False`` continues the data stream at the recorded position only (its
+        seed or dataset sizes changed)."""
+        self._check_loadable(state, source)
+        self.model.load_state_dict(state["model"])
+        if optimizer:
+            self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.precision.load_state_dict(state["scaler"])
+        self.state.load_state_dict(state["trainer"])
+        self.loader.load_state_dict(state["loader"][self.dist.rank], same_stream=same_stream)
+        restore_rng_state(state["rng"][self.dist.rank])
+
+    def _check_loadable(self, state: dict[str, Any], source: str) -> None:
+        """What no ``train.resume_changes`` can apply: another network, another world size."""
+        recorded, built = dict(state["model_config"]), dict(self.model.config)
+        if recorded != built:
+            keys = ", ".join(model_differences(recorded, built))
             raise ConfigError(
-                f"{source} holds model {state['model_config']} but model.* builds "
-                f"{dict(self.model.config)}; use a new train.run_dir or train.resume=never"
+                f"{source} holds model {capped(recorded)} but model.* builds {capped(built)}: "
+                f"a resume cannot apply {keys} (they change the network's weights); use a new "
+                f"train.run_dir or train.resume=archive"
             )
         if state["world_size"] != self.dist.world_size:
             raise ConfigError(
                 f"{source} was written by {state['world_size']} ranks, this run has "
                 f"{self.dist.world_size}; resume with the same number of processes"
             )
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
-        self.precision.load_state_dict(state["scaler"])
-        self.state.load_state_dict(state["trainer"])
-        self.loader.load_state_dict(state["loader"][self.dist.rank])
-        restore_rng_state(state["rng"][self.dist.rank])
 
     def save(self, periodic: bool) -> Path:
         """Write ``last.pt`` (rank 0); ``periodic`` also keeps a ``step_*.pt`` copy."""
@@ -577,37 +622,101 @@ class Trainer:
         return self.checkpoints.last
 
     def _resume(self) -> None:
-        resume = self.cfg.train.resume
-        if resume == "never":
+        """Continue the checkpoint ``train.resume`` names, or start a new run (see
+        :meth:`_checkpoint_to_resume`); a changed config is refused or applied (§7)."""
+        state, path = self._checkpoint_to_resume()
+        if state is None:
+            self.run_id = self.checkpoints.run_id or new_run_id()
+            self.checkpoints.run_id = self.run_id
             return
-        # On CPU first: RNG states must stay CPU tensors; load_state_dict moves the rest.
-        if resume == "auto":
-            if not self.checkpoints.last.exists():
-                return
-            state, path = self.checkpoints.load_resumable(map_location="cpu")
-        else:
-            path = Path(resume)
-            if not path.is_file():
-                raise ConfigError(f"train.resume={resume}: no such checkpoint file")
-            state = load_checkpoint(path, map_location="cpu")
-        self.load_state_dict(state, source=str(path))
-        if self.state.step >= self.cfg.train.max_steps:
-            return  # finished: fit() says so and changes nothing, whatever else differs
-        # A checkpoint without a recorded config (written by other tools) has nothing to compare.
-        changed = _config_changes(state["config"], to_dict(self.cfg)) if "config" in state else {}
-        listing = "; ".join(f"{key}: {old!r} -> {new!r}" for key, (old, new) in changed.items())
-        if changed and self.cfg.train.resume_changes != "allow":
+        check_training_state(state, path)
+        self.run_id = self.checkpoints.run_id = state.get("run_id")
+        changed = self._resume_changes(state)
+        finished = state["trainer"]["step"] >= self.cfg.train.max_steps
+        self._check_loadable(state, str(path))
+        if changed and not finished and self.cfg.train.resume_changes != "allow":
             action = "extend the run" if "train.max_steps" in changed else "apply the change"
             raise ConfigError(
-                f"{path} was trained with another config ({listing}); resume with "
-                f"train.resume_changes=allow to {action}, or use a new train.run_dir"
+                f"{path} was trained with another config ({format_changes(changed)}); resume "
+                f"with train.resume_changes=allow to {action}, or start a new run "
+                f"(train.resume=archive or a new train.run_dir)"
             )
+        fresh = self._fresh_optimizer_reason(state, changed)
+        same_stream = not any(key.startswith(("data.train", "train.seed")) for key in changed)
+        self.load_state_dict(
+            state, source=str(path), optimizer=fresh is None, same_stream=same_stream
+        )
+        if finished:
+            return  # fit() says so and changes nothing, whatever else differs
         if changed:
             self._apply_optim_config()
         if self.dist.is_main:
             print(f"resuming from step {self.state.step} of {self.cfg.train.max_steps} ({path})")
             if changed:
-                print(f"  with the changed config: {listing}")
+                print(f"  with the changed config: {format_changes(changed)}")
+            if fresh is not None:
+                print(f"  the optimizer starts with a fresh state: {fresh}")
+
+    def _checkpoint_to_resume(self) -> tuple[dict[str, Any] | None, Path | None]:
+        """``train.resume``'s checkpoint and its path, or ``(None, None)`` for a new run. A run
+        directory holds one run's history: ``never`` refuses one that holds a run, ``archive``
+        first moves its run files to ``archive/<time>/``, ``auto`` continues that run (falling
+        back from an unreadable ``last.pt`` to its newest readable ``step_*.pt``), a path
+        continues that checkpoint's run, refused where the folder holds another."""
+        resume, files = self.cfg.train.resume, run_files(self.run_dir)
+        if resume in ("never", "archive"):
+            if files and resume == "never":
+                raise ConfigError(used_run_dir_message(self.run_dir, files))
+            if files and self.dist.is_main:
+                print(f"moved the previous run's {len(files)} files to {archive_run(self.run_dir)}")
+            return None, None
+        self.checkpoints.run_id = read_run_id(self.run_dir)
+        if resume == "auto":
+            if not any(f.name == LAST or f.name.startswith("step_") for f in files):
+                return None, None  # a new run (or one stopped before its first save)
+            # On CPU first: RNG states must stay CPU tensors; load_state_dict moves the rest.
+            state, path = self.checkpoints.load_resumable(map_location="cpu")
+        else:
+            path = Path(resume)
+            if not path.is_file():
+                raise ConfigError(
+                    f"train.resume={capped(resume, quoted=False)}: no such checkpoint file"
+                )
+            state = load_checkpoint(path, map_location="cpu")
+        owner = self.checkpoints.run_id
+        if files and owner != state.get("run_id"):
+            raise ConfigError(
+                f"{path} is of run {state.get('run_id')}, but train.run_dir {self.run_dir} holds "
+                f"run {owner} (run.json); continuing there would mix two runs: use "
+                f"train.resume=archive or a new train.run_dir"
+            )
+        return state, path
+
+    def _resume_changes(self, state: dict[str, Any]) -> dict[str, tuple]:
+        """Every changed key: the config's (where the checkpoint records one; other tools'
+        do not) and the mixture's dataset sizes and seed."""
+        changed = config_changes(state["config"], to_dict(self.cfg)) if "config" in state else {}
+        loaders = state["loader"]
+        if self.dist.rank < len(loaders):  # another world size is refused by _check_loadable
+            names = [spec.name for spec in self.cfg.data.train]
+            recorded, current = loaders[self.dist.rank]["sampler"], self.loader.sampler.state_dict()
+            for key, values in stream_changes(recorded, current, names).items():
+                if not (key.startswith("train.seed") and "train.seed" in changed):
+                    changed[key] = values
+        return changed
+
+    def _fresh_optimizer_reason(self, state: dict[str, Any], changed: dict) -> str | None:
+        """Why the recorded optimizer state cannot be loaded into this optimizer (None: it
+        can): another optimizer, or parameter groups of another layout (e.g. weight decay
+        switched on, which splits off the biases and norm layers)."""
+        keys = [key for key in FRESH_OPTIMIZER_KEYS if key in changed]
+        if keys:
+            return f"{', '.join(keys)} changed ({format_changes({k: changed[k] for k in keys})})"
+        recorded = [len(group["params"]) for group in state["optimizer"].get("param_groups", [])]
+        built = [len(group["params"]) for group in self.optimizer.param_groups]
+        if recorded != built:
+            return f"its parameter groups changed (sizes {recorded} -> {built})"
+        return None
 
     def _apply_optim_config(self) -> None:
         """Put this config's optimizer settings and schedule into the resumed optimizer (its
@@ -641,6 +750,9 @@ class Trainer:
 
         def request_stop(signum, frame):
             self._stop_signal = signum
+            if self._waiting:  # abandon the wait for data (_next_batch); once per wait
+                self._waiting = False
+                raise StopRequested
 
         previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
@@ -718,33 +830,6 @@ def _wrapped(dataset: Any) -> list[Any]:
     while hasattr(chain[-1], "dataset"):
         chain.append(chain[-1].dataset)
     return chain
-
-
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(tree, dict):
-        items = tree.items()
-    elif isinstance(tree, (list, tuple)) and tree and isinstance(tree[0], dict):
-        items = ((str(i), v) for i, v in enumerate(tree))
-    else:
-        return {prefix: list(tree) if isinstance(tree, tuple) else tree}
-    out: dict[str, Any] = {}
-    for key, value in items:
-        out.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
-    return out
-
-
-def _config_changes(recorded: dict[str, Any], current: dict[str, Any]) -> dict[str, tuple]:
-    """``{dotted key: (recorded, current)}`` of what differs, but for ``RESUMABLE_CHANGES``."""
-    with contextlib.suppress(ConfigError, TypeError):  # defaults of keys added since
-        recorded = to_dict(from_dict(recorded))
-    old, new = _flatten(recorded), _flatten(current)
-    changed = {}
-    for key in sorted(set(old) | set(new)):
-        if any(key == p or key.startswith(p + ".") for p in RESUMABLE_CHANGES):
-            continue
-        if old.get(key) != new.get(key):
-            changed[key] = (old.get(key), new.get(key))
-    return changed
 
 
 def _seed_everything(seed: int) -> None:
