@@ -14,13 +14,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
+from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import Any
 
 from gp2.config import Config, from_dict, load_tree, section_from_dict, with_overrides
 from gp2.engine.summary import format_summary as format_run_summaries
 from gp2.engine.trainer import Trainer
-from gp2.experiments.parallel import spawn_pool
+from gp2.experiments.parallel import TaskStopped, spawn_pool
 from gp2.fileio import write_json
 from gp2.structures import Alignment
 
@@ -106,9 +108,7 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     finished before: a finished run re-run changes nothing)."""
     configs = run_configs(cfg, demo)
     if demo.parallel and len(configs) > 1:
-        with spawn_pool(len(configs)) as pool:
-            futures = {label: pool.submit(fit, c) for label, c in configs.items()}
-            results = {label: future.result() for label, future in futures.items()}
+        results = _fit_in_parallel(configs)
     else:
         results = {}
         for label, run_cfg in configs.items():
@@ -120,6 +120,56 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     if cfg.task.name == "depth" and all(r["metrics"] for r in results.values()) and not rerun:
         write_json(Path(cfg.train.run_dir) / "demo_results.json", demo_results(results))
     return results
+
+
+def _fit_in_parallel(configs: dict[str, Config]) -> dict[str, dict[str, Any]]:
+    """Every run in its own process (``gp2.experiments.parallel``). A SIGTERM/SIGINT reaches
+    each run, which saves and stops; this process waits for all of them and prints each one's
+    state. A run's error is raised once every run has ended."""
+    errors: list[BaseException] = []
+    results: dict[str, dict[str, Any]] = {}
+    with spawn_pool(len(configs)) as pool:
+        futures = {label: pool.submit(fit, c) for label, c in configs.items()}
+        for label, future in futures.items():
+            try:
+                results[label] = future.result()
+            except (TaskStopped, CancelledError) as stop:
+                signum = getattr(stop, "signum", None) or pool.stop_signal or signal.SIGTERM
+                results[label] = _not_started(configs[label], signum)
+            except Exception as error:  # the other runs still end (and save) first
+                errors.append(error)
+                results[label] = {"error": error, "run_dir": configs[label].train.run_dir}
+    stopped = pool.stop_signal or next(
+        (r["signal"] for r in results.values() if r.get("signal")), None
+    )
+    if stopped:
+        print(f"{signal.Signals(stopped).name}: every run has stopped")
+        for label, result in results.items():
+            print(f"  {label}: {_run_state(result)}")
+    if errors:
+        raise errors[0]
+    return results
+
+
+def _not_started(cfg: Config, signum: int) -> dict[str, Any]:
+    """The summary of a run stopped before its first step (nothing new to save)."""
+    return {
+        "run_dir": cfg.train.run_dir, "step": None, "max_steps": cfg.train.max_steps,
+        "interrupted": True, "signal": int(signum), "metrics": {}, "not_started": True,
+    }  # fmt: skip
+
+
+def _run_state(result: dict[str, Any]) -> str:
+    if "error" in result:
+        return f"failed: {result['error']}"
+    if result.get("not_started"):
+        return f"stopped before training began (run_dir {result['run_dir']})"
+    if result.get("interrupted"):
+        return (
+            f"stopped at step {result['step']} of {result['max_steps']}, saved "
+            f"{result['checkpoint']}; run the same command to resume"
+        )
+    return f"finished at step {result['step']} of {result['max_steps']} ({result['run_dir']})"
 
 
 def format_summary(results: dict[str, dict[str, Any]], cfg: Config, demo: DemoConfig) -> str:
