@@ -4,14 +4,13 @@ The demo and the ablation train in a spawn pool (:func:`spawn_pool`). Three rule
 process accounted for, whatever signal arrives:
 
 - SIGTERM/SIGINT to the parent (scancel, systemd, Ctrl-C) is forwarded to the workers inside
-  ``with spawn_pool(...)``, and tasks not yet started are cancelled; the parent keeps waiting,
-  so each training saves its checkpoint and returns its summary (``interrupted``, ``signal``),
-  and the parent reports every run's state. A task stopped before its trainer took over the
-  signal raises :class:`TaskStopped`.
+  ``with spawn_pool(...)``, and no task starts after it (those queued raise
+  :class:`TaskStopped`); the parent keeps waiting, so each training saves its checkpoint and
+  returns its summary (``interrupted``, ``signal``), and the parent reports every run's state.
+  A task the signal reaches before its trainer took it over raises :class:`TaskStopped` too.
 - A worker whose parent is gone (SIGKILL, an OOM kill, a closed terminal) sends itself SIGTERM,
   which the trainer turns into a checkpoint; it exits as soon as its task ends (nobody is left
   to take the result: waiting on the pool's pipes would hang it forever) or at once when idle.
-- A worker that took a stop takes no further task.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 # Worker-side state (one task at a time per worker process).
 _PARENT: int | None = None
 _BUSY = False
-_STOPPED: int | None = None  # the stop signal this worker took, if any
+_POOL_STOP: Any = None  # the parent's multiprocessing.Value: the stop signal it took, or 0
 
 
 class TaskStopped(Exception):
@@ -52,13 +51,7 @@ class _Interrupt(BaseException):
         self.signum = signum
 
 
-def _note_stop(signum: int, frame: Any) -> None:
-    global _STOPPED
-    _STOPPED = signum
-
-
 def _interrupt_task(signum: int, frame: Any) -> None:
-    _note_stop(signum, frame)
     raise _Interrupt(signum)
 
 
@@ -72,10 +65,10 @@ def _parent_gone() -> bool:
     return _PARENT is not None and os.getppid() != _PARENT
 
 
-def _init_worker(parent_pid: int, poll_s: float) -> None:
-    global _PARENT
-    _PARENT = parent_pid
-    _set_handlers(_note_stop)  # idle: a stop only means "take no further task"
+def _init_worker(parent_pid: int, poll_s: float, pool_stop: Any) -> None:
+    global _PARENT, _POOL_STOP
+    _PARENT, _POOL_STOP = parent_pid, pool_stop
+    _set_handlers(signal.SIG_IGN)  # idle: the parent's stop keeps further tasks from starting
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # blocked since the spawn
 
     def watch() -> None:
@@ -89,26 +82,23 @@ def _init_worker(parent_pid: int, poll_s: float) -> None:
 
 
 def _run_task(fn: Any, args: tuple, kwargs: dict) -> Any:
-    """A task in a worker: stopped before it begins when the worker took a stop, interrupted
-    by one until its trainer takes the signals over; the process exits after it when the
-    parent is gone."""
+    """A task in a worker: not started once the pool was stopped, interrupted by a stop signal
+    until its trainer takes the signals over; the process exits after it when the parent is
+    gone."""
     global _BUSY
-    if _STOPPED is not None:
-        raise TaskStopped(_STOPPED)
+    if _POOL_STOP is not None and _POOL_STOP.value:
+        raise TaskStopped(_POOL_STOP.value)
     _BUSY = True
     _set_handlers(_interrupt_task)
     try:
-        result = fn(*args, **kwargs)
-        if isinstance(result, dict) and result.get("signal"):  # the trainer took a stop
-            _note_stop(result["signal"], None)
-        return result
+        return fn(*args, **kwargs)
     except _Interrupt as stop:
         raise TaskStopped(stop.signum) from None
     finally:
-        _set_handlers(_note_stop)
+        _set_handlers(signal.SIG_IGN)
         _BUSY = False
         if _parent_gone():
-            os._exit(128 + _STOPPED if _STOPPED else 0)
+            os._exit(0)  # nobody is left to take the result
 
 
 class StoppablePool(ProcessPoolExecutor):
@@ -116,11 +106,14 @@ class StoppablePool(ProcessPoolExecutor):
     cancels the tasks not yet started; ``stop_signal`` is the signal that arrived (or None)."""
 
     def __init__(self, workers: int, poll_s: float) -> None:
+        context = multiprocessing.get_context("spawn")
+        # Written by the signal handler, read by the workers: no lock (one int, one writer).
+        self._stop = context.Value("i", 0, lock=False)
         super().__init__(
             workers,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=context,
             initializer=_init_worker,
-            initargs=(os.getpid(), poll_s),
+            initargs=(os.getpid(), poll_s, self._stop),
         )
         self.stop_signal: int | None = None
         self._futures: list[Future] = []
@@ -136,6 +129,7 @@ class StoppablePool(ProcessPoolExecutor):
 
     def _forward(self, signum: int, frame: Any) -> None:
         self.stop_signal = signum
+        self._stop.value = signum  # no task starts after this
         for future in self._futures:
             future.cancel()  # not yet started; a running one goes on to save
         for pid in list(getattr(self, "_processes", None) or {}):
