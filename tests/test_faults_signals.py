@@ -124,12 +124,11 @@ def test_a_group_signal_with_loader_workers_saves_at_its_step_and_resumes_exactl
 
 class StallingDataset:
     """Wraps a training dataset; its ``stall_at``-th read blocks (a hung file system) until
-    ``release`` is set, and it notes whether the wait ran out."""
+    ``release`` is set."""
 
     def __init__(self, dataset, stall_at: int) -> None:
         self.dataset, self.stall_at, self.reads = dataset, stall_at, 0
         self.stalled, self.release = threading.Event(), threading.Event()
-        self.waited_out = False
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -138,7 +137,7 @@ class StallingDataset:
         self.reads += 1
         if self.reads == self.stall_at:
             self.stalled.set()
-            self.waited_out = not self.release.wait(10.0)
+            self.release.wait()
         return self.dataset.get(index, rng)
 
 
@@ -148,17 +147,25 @@ def test_sigterm_during_a_stalled_read_saves_at_once_without_the_unread_batch(
     trainer = Trainer(from_dict(small_tree(tmp_path, 1000)))
     stalling = StallingDataset(trainer.loader.dataset.datasets[0], stall_at=3 * 4 + 2)
     trainer.loader.dataset.datasets[0] = stalling  # in-process reads (no workers)
+    finished, rescued = threading.Event(), []
 
     def stop_when_stalled() -> None:
+        # Sent the moment the read blocks, so it may land just before the wait begins.
         if stalling.stalled.wait(60):
             os.kill(os.getpid(), signal.SIGTERM)
+            if not finished.wait(20):  # the stop did not end the wait: end it, and fail
+                rescued.append(True)
+                stalling.release.set()
 
-    threading.Thread(target=stop_when_stalled, daemon=True).start()
+    thread = threading.Thread(target=stop_when_stalled, daemon=True)
+    thread.start()
     try:
         summary = trainer.fit()
     finally:
+        finished.set()
         stalling.release.set()
-    assert not stalling.waited_out, "the stop waited for the stalled read"
+        thread.join()
+    assert not rescued, "the stop waited for the stalled read"
     assert summary["interrupted"] and summary["signal"] == signal.SIGTERM
     assert summary["step"] == 3
     state = torch.load(tmp_path / "last.pt", weights_only=True)

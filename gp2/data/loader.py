@@ -102,6 +102,7 @@ def leave_stop_signals_to(parent: int) -> None:
     torch's own watchdog ends the worker a few seconds after its parent)."""
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
+    signal.set_wakeup_fd(-1)  # the parent's wake-up pipe (if any) is not this process's
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):

@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import random
 import signal
 import threading
@@ -38,7 +39,7 @@ from gp2.config import (
 from gp2.data import build_dataset
 from gp2.data.base import SkipLog
 from gp2.data.build import check_dataset_options
-from gp2.data.loader import build_train_loader
+from gp2.data.loader import STOP_SIGNALS, build_train_loader, stop_signals_blocked
 from gp2.data.transforms import build_train_transform
 from gp2.engine import distributed
 from gp2.engine.checkpoint import (
@@ -754,12 +755,49 @@ class Trainer:
                 self._waiting = False
                 raise StopRequested
 
-        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+        previous = {s: signal.signal(s, request_stop) for s in STOP_SIGNALS}
         try:
-            yield
+            with self._nudging_waits():
+                yield
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
+
+    @contextlib.contextmanager
+    def _nudging_waits(self):
+        """A stop signal that lands just before the loop enters a blocking call (after the
+        interpreter's last look at its signals, before the system call) is only handled once
+        the call returns, which for a stalled read is never. The interpreter writes each
+        signal's number to a wakeup fd; a helper thread reading it sends the signal again to
+        the main thread every 50 ms while the loop still waits for data: one of these lands
+        inside the call and interrupts it."""
+        read_fd, write_fd = os.pipe()
+        os.set_blocking(write_fd, False)
+        previous = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+        main, done = threading.main_thread().ident, threading.Event()
+
+        def nudge() -> None:
+            # Loader workers forked meanwhile hold the pipe too: no EOF ends this loop, `done`
+            # and a wake-up byte do.
+            while not done.is_set():
+                for signum in set(os.read(read_fd, 64)) & set(STOP_SIGNALS):
+                    while self._waiting and not done.is_set():
+                        signal.pthread_kill(main, signum)
+                        time.sleep(0.05)
+
+        with stop_signals_blocked():  # the helper itself never takes them
+            helper = threading.Thread(target=nudge, name="gp2-stop-nudge", daemon=True)
+            helper.start()
+        try:
+            yield
+        finally:
+            signal.set_wakeup_fd(previous)
+            done.set()
+            with contextlib.suppress(BlockingIOError):
+                os.write(write_fd, b"\0")  # 0 is no signal: it only wakes the helper
+            helper.join()
+            os.close(write_fd)
+            os.close(read_fd)
 
     def _interrupted(self) -> dict[str, Any]:
         path = self.save(periodic=False)
