@@ -53,3 +53,14 @@ def test_capped_bounds_any_value_and_the_error_line_is_bounded():
     assert len(capped("y" * 10_000, quoted=False)) == 160
     line = one_line(ValueError("z" * 100_000))
     assert len(line) == MAX_LINE_CHARS and line.endswith("...")
+
+
+def test_a_malformed_manifest_with_a_huge_header_is_named_in_a_short_message(tmp_path):
+    from gp2.data.manifest import read_manifest
+
+    manifest = tmp_path / "train.txt"
+    columns = "\t".join(f"column{i}" for i in range(100_000))  # 1.3 MB of header
+    manifest.write_text(f"# columns: {columns}\na.png\tb.png\n")
+    with pytest.raises(ValueError, match=r"train.txt:2: expected 100000 tab-separated") as err:
+        read_manifest(manifest)
+    assert len(str(err.value)) < MAX_MESSAGE

@@ -34,6 +34,7 @@ from typing import Any
 
 import gp2
 from gp2.data.shards import ItemResult, ShardJob, Tasks
+from gp2.errors import capped
 from gp2.fileio import write_text_atomic
 
 MANIFEST_FOLDER = ".gp2_manifests"  # beside the data, inside the dataset root
@@ -81,7 +82,7 @@ def write_manifest(
     for row in rows:
         values = [str(row[c]) for c in columns]
         if any("\t" in v or "\n" in v for v in values):
-            raise ValueError(f"manifest values may not contain tabs or newlines: {values}")
+            raise ValueError(f"manifest values may not contain tabs or newlines: {capped(values)}")
         lines.append("\t".join(values))
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
@@ -109,13 +110,16 @@ def read_manifest(path: str | Path) -> Manifest:
         if len(values) != len(columns):
             raise ValueError(
                 f"{path}:{line_no}: expected {len(columns)} tab-separated columns "
-                f"{columns}, got {len(values)}"
+                f"{capped(columns)}, got {len(values)}"
             )
         rows.append(dict(zip(columns, values)))
         line_numbers.append(line_no)
     count = header.get("count")
-    if count is not None and int(count) != len(rows):
-        raise ValueError(f"{path}: header says count {count} but holds {len(rows)} samples")
+    if count is not None and (not count.isdigit() or int(count) != len(rows)):
+        raise ValueError(
+            f"{path}: header says count {capped(count)} but holds {len(rows)} samples; "
+            f"re-run make_manifest.py"
+        )
     return Manifest(
         dataset=header.get("dataset", ""),
         split=header.get("split", ""),
