@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from gp2.fileio import load_torch_file
 from gp2.models.io import describe_mismatch, save_model
 from gp2.models.zoo import build_model
 from gp2.registry import Registry
@@ -94,7 +95,7 @@ def convert_checkpoint(
     src = Path(src)
     if not src.is_file():
         raise FileNotFoundError(f"official checkpoint {str(src)!r} does not exist")
-    state = torch.load(src, map_location="cpu", weights_only=True)
+    state = load_torch_file(src, "official checkpoint")
     convert = CONVERTERS.get(source)
     model = build_model(model_name)
     model.load_state_dict(convert(state, model))

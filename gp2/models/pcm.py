@@ -42,6 +42,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from gp2.fileio import load_torch_file
 from gp2.geometry import cloud_normals
 from gp2.models.lrn import _check_image
 from gp2.models.zoo import build_model
@@ -465,7 +466,7 @@ def load_pcm(path: str | Path) -> PCM:
             f"PCM checkpoint {str(path)!r} does not exist; train one with "
             f"`python scripts/train.py --config pcm_synthetic` (runs/pcm_synthetic/last.pt)"
         )
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = load_torch_file(path, "PCM checkpoint")
     config = dict(checkpoint.get("model_config", {})) if isinstance(checkpoint, dict) else {}
     if config.pop("name", None) != PCM_NAME:
         raise ValueError(
