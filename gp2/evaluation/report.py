@@ -49,7 +49,21 @@ def read_summary(path: str | Path) -> dict[str, Any]:
         path = path / "summary.json"
     if not path.is_file():
         raise FileNotFoundError(f"no summary at {path}; expected the OUT folder of scripts/eval.py")
-    return json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(
+            f"{path} is not JSON ({str(err)[:80]}); give an OUT folder of scripts/eval.py or "
+            f"its summary.json"
+        ) from None
+    if not isinstance(summary, dict) or not any(
+        isinstance(result, dict) and "default_alignment" in result for result in summary.values()
+    ):
+        raise ValueError(
+            f"{path} is not a summary.json of scripts/eval.py (no dataset result in it); give "
+            f"an OUT folder of scripts/eval.py or its summary.json"
+        )
+    return summary
 
 
 def headline_value(result: Mapping[str, Any], dataset: str, alignment: str) -> float | None:
@@ -81,7 +95,7 @@ def _dataset_order(names: set[str]) -> list[str]:
 def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "default") -> str:
     """One row per method (``results``: method -> summary.json content), the paper's columns
     (TUM δ, NYU δ, Sintel rel, DIW WHDR, ETH3D rel, iBims rel, then others) and the average
-    rank."""
+    rank; rows sorted by it, best first."""
     datasets = _dataset_order({d for summary in results.values() for d in summary})
     values = [
         [headline_value(s[d], d, alignment) if d in s else None for d in datasets]
@@ -90,7 +104,9 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], alignment: str = "d
     ranks = average_ranks(values)
     header = ["method"] + [_column_title(d, results) for d in datasets] + ["rank"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, row, rank in zip(results, values, ranks):
+    rows = zip(results, values, ranks)
+    # Best average rank first; rows without one last; ties keep the order given.
+    for name, row, rank in sorted(rows, key=lambda r: math.inf if r[2] is None else r[2]):
         cells = [_fmt(v) for v in row] + ([f"{rank:.2f}"] if rank is not None else ["–"])
         lines.append("| " + " | ".join([name, *cells]) + " |")
     return "\n".join(lines) + "\n"
@@ -125,12 +141,86 @@ def colorize_depth(
         return np.zeros((*depth.shape, 3), np.uint8)
     lo = vmin if vmin is not None else float(np.percentile(depth[valid], 2))
     hi = vmax if vmax is not None else float(np.percentile(depth[valid], 98))
-    hi = max(hi, lo * (1 + 1e-6))
-    inverse = 1.0 / np.clip(np.where(valid, depth, hi), lo, hi)
-    scaled = (inverse - 1.0 / hi) / (1.0 / lo - 1.0 / hi)
-    image = cv2.applyColorMap((255 * np.clip(scaled, 0, 1)).astype(np.uint8), cv2.COLORMAP_INFERNO)
+    image = _depth_colors(_nearness(np.where(valid, depth, hi), lo, hi))
     image[~valid] = 0
     return image
+
+
+def _nearness(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Where ``depth`` sits between ``hi`` (0) and ``lo`` (1), linear in inverse depth: the one
+    colour scale of :func:`colorize_depth` and :func:`depth_colorbar`."""
+    hi = max(hi, lo * (1 + 1e-6))
+    inverse = 1.0 / np.clip(depth, lo, hi)
+    return np.clip((inverse - 1.0 / hi) / (1.0 / lo - 1.0 / hi), 0.0, 1.0)
+
+
+def _depth_colors(nearness: np.ndarray) -> np.ndarray:
+    return cv2.applyColorMap((255 * nearness).astype(np.uint8), cv2.COLORMAP_INFERNO)
+
+
+# Colour bar layout (pixels): the bar's width, the margin above and below it (room for the end
+# ticks' text) and the width of the tick-label column; the label runs up its right side.
+COLORBAR_WIDTH, COLORBAR_PAD, COLORBAR_TEXT = 16, 10, 58
+COLORBAR_TICKS = 5
+_FONT, _FONT_SCALE = cv2.FONT_HERSHEY_SIMPLEX, 0.4
+
+
+def depth_colorbar(height: int, vmin: float, vmax: float, label: str) -> np.ndarray:
+    """The colour scale of ``colorize_depth(..., vmin=vmin, vmax=vmax)`` as a BGR uint8 panel
+    ``[height, W, 3]``: a vertical bar, near (``vmin``) at the top and far (``vmax``) at the
+    bottom, ticked at :data:`COLORBAR_TICKS` depths (in the map's units) and labelled ``label``
+    (e.g. ``"depth (up to scale)"``) along its side. Needs ``height >= 64``."""
+    if height < 64:
+        raise ValueError(f"a colour bar needs a height of at least 64 pixels, got {height}")
+    hi = max(vmax, vmin * (1 + 1e-6))
+    rows = height - 2 * COLORBAR_PAD
+    near = np.linspace(1.0, 0.0, rows)[:, None].repeat(COLORBAR_WIDTH, axis=1)
+    _, text_height = cv2.getTextSize(label, _FONT, _FONT_SCALE, 1)[0]
+    panel = np.full(
+        (height, 4 + COLORBAR_WIDTH + COLORBAR_TEXT + text_height + 8, 3), 255, np.uint8
+    )
+    panel[COLORBAR_PAD : COLORBAR_PAD + rows, 4 : 4 + COLORBAR_WIDTH] = _depth_colors(near)
+    for nearness in np.linspace(1.0, 0.0, COLORBAR_TICKS):
+        row = COLORBAR_PAD + int(round((1.0 - nearness) * (rows - 1)))
+        depth = 1.0 / (1.0 / hi + nearness * (1.0 / vmin - 1.0 / hi))
+        x = 4 + COLORBAR_WIDTH
+        panel[row, x : x + 4] = 0
+        cv2.putText(panel, f"{depth:.3g}", (x + 6, row + 4), _FONT, _FONT_SCALE, (0, 0, 0), 1,
+                    cv2.LINE_AA)  # fmt: skip
+    # The label, written left to right and turned to run upwards beside the ticks.
+    text = np.full((text_height + 8, height, 3), 255, np.uint8)
+    cv2.putText(text, label, (COLORBAR_PAD, text_height + 2), _FONT, _FONT_SCALE, (0, 0, 0), 1,
+                cv2.LINE_AA)  # fmt: skip
+    panel[:, -text.shape[0] :] = np.rot90(text)
+    return panel
+
+
+def prediction_picture(
+    image_rgb: np.ndarray,
+    depth: np.ndarray,
+    vmin: float,
+    vmax: float,
+    label: str,
+    height_range: tuple[int, int] = (256, 1024),
+) -> np.ndarray:
+    """BGR uint8: the image | its depth coloured by :func:`colorize_depth` on ``[vmin, vmax]`` |
+    that colour scale (:func:`depth_colorbar`, labelled ``label``), all at one height: the
+    image's, brought within ``height_range`` (pixels) so that a thumbnail stays legible and a
+    24-Mpx photo stays a picture. ``image_rgb`` is float ``[H,W,3]`` in [0, 1]."""
+    height, width = depth.shape
+    target = int(np.clip(height, *height_range))
+    size = (max(1, round(width * target / height)), target)
+    shrink = target < height
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_NEAREST
+    rgb = cv2.resize(np.asarray(image_rgb, np.float32), size, interpolation=interp)
+    rgb = (255 * np.clip(rgb, 0, 1) + 0.5).astype(np.uint8)[:, :, ::-1]
+    shown = cv2.resize(np.asarray(depth, np.float32), size, interpolation=interp)
+    panels = [
+        rgb,
+        colorize_depth(shown, vmin=vmin, vmax=vmax),
+        depth_colorbar(target, vmin, vmax, label),
+    ]
+    return side_by_side([np.ascontiguousarray(p) for p in panels])
 
 
 def colorize_error(error: np.ndarray, mask: np.ndarray, vmax: float = 0.5) -> np.ndarray:
