@@ -47,3 +47,16 @@ class BadSamplesError(ValueError):
 
 class VideoReadError(OSError):
     """A video cannot be opened or decoded; the message names the file."""
+
+
+class SkippedInputsError(BadSamplesError):
+    """Some inputs could not be used and were skipped, every other one was processed; names the
+    first ``show`` of them (each capped), says how many more and the fix."""
+
+    def __init__(self, what: str, bad: list[str], total: int, fix: str, show: int = 5) -> None:
+        listed = "; ".join(item[:160] for item in bad[:show])
+        more = f" (+{len(bad) - show} more)" if len(bad) > show else ""
+        ValueError.__init__(
+            self, f"{len(bad)} of {total} {what} were skipped: {listed}{more}. {fix}"
+        )
+        self.bad = list(bad)
