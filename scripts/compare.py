@@ -6,7 +6,8 @@
 Each RESULT is an eval.py OUT folder or its summary.json, optionally prefixed ``NAME=`` (default
 name: the folder). Columns: each benchmark's headline metric (TUM δ, NYU δ, Sintel rel, DIW
 WHDR, ETH3D rel, iBims rel, then others); the last column is the average rank over the rows
-compared.
+compared; rows are sorted by it, best first. A file that is not an eval.py summary.json is
+refused in one line.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gp2.cli import run
 from gp2.evaluation import ALIGNMENTS
 from gp2.evaluation.report import markdown_table, read_summary, write_text
 
@@ -29,7 +31,9 @@ def parse_result(item: str) -> tuple[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("results", nargs="+", metavar="[NAME=]RESULT")
     choices = ("default", *(a.value for a in ALIGNMENTS))
     parser.add_argument("--alignment", choices=choices, default="default")
@@ -49,4 +53,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main))

@@ -22,7 +22,9 @@ from gp2.models.convert import CONVERTERS, OFFICIAL_GP2_MODELS, convert_checkpoi
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("src", type=Path, help="official checkpoint file")
     parser.add_argument("dst", type=Path, help="gp2 checkpoint to write")
     parser.add_argument("--from", dest="source", required=True, choices=CONVERTERS.names())

@@ -16,37 +16,25 @@ sampling ablation of docs/results.md).
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import shlex
 import sys
 import time
 from pathlib import Path
 
-import torch
-
 from gp2.cli import run
 from gp2.data import build_dataset
-from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset, paired_difference
+from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset
+from gp2.experiments.pcm_report import pcm_report, run_record
 from gp2.fileio import write_json
 from gp2.models.pcm import load_pcm
 
 REPO = Path(__file__).resolve().parents[1]
-# The LeReS paper reports its focal accuracy as a figure; see docs/results.md "PCM".
-LERES_PUBLISHED = {
-    "source": "Yin et al., Learning to Recover 3D Scene Shape from a Single Image, CVPR 2021 "
-    "(LeReS), its focal-length comparison figure",
-    "what": "recovered focal on real images (2D-3D-S), compared with Hold-Geoffroy et al.'s "
-    "single-image calibration, as a curve over an error threshold",
-    "value": None,
-    "note": "the paper's full text could not be retrieved offline here, so no number is quoted; "
-    "it is reported as a curve, not as the mean relative error this table uses",
-}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=CKPT")
     parser.add_argument("--num", type=int, default=200, help="held-out scenes")
     parser.add_argument("--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"))
@@ -76,35 +64,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def run_record(path: Path) -> dict:
-    """What the checkpoint says about its training: steps, settings, wall time."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    config = state.get("config", {})
-    config_file = path.parent / "config.yaml"
-    wall = path.stat().st_mtime - config_file.stat().st_mtime if config_file.is_file() else None
-    return {
-        "checkpoint": str(path),
-        "steps": state.get("trainer", {}).get("step"),
-        "model": state.get("model_config"),
-        "task": config.get("task"),
-        "loss": config.get("loss"),
-        "train_scenes": [spec.get("options") for spec in config.get("data", {}).get("train", [])],
-        "batch_size": config.get("train", {}).get("batch_size"),
-        "optim": config.get("optim"),
-        "train_wall_s": None if wall is None else round(wall, 1),
-        "train_wall_note": "config.yaml written (start) to the checkpoint written (end)",
-    }
-
-
-def headline(summary: dict) -> dict:
-    """The issue's schema: ``{metric: {row: value}}`` from a ``{row: {metric: value}}`` summary."""
-    out: dict[str, dict[str, float]] = {}
-    for section, values in summary.items():
-        for metric, value in values.items():
-            out.setdefault(metric, {})[section] = value
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     dataset = build_dataset(
@@ -124,45 +83,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{label}: focal rel err {mean['focal_rel_err']:.4f}, shift err {mean['shift_err']:.4f}"
         )
     best = args.headline
-    result = scored[best]
-    out = {
-        "command": "python scripts/eval_pcm.py " + shlex.join(argv or sys.argv[1:]),
-        "date": datetime.date.today().isoformat(),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or "unknown CPU",
-            "cpu_count": os.cpu_count(),
-            "torch": torch.__version__,
-            "loadavg_at_end": [round(v, 2) for v in os.getloadavg()],
-        },
-        "scenes": {
-            "dataset": "synthetic",
-            "split": args.split,
-            "num": result["num_scenes"],
-            "size": list(args.size),
-            "scene_seed": args.seed,
-            "perturbation_seed": f"{PCM_EVAL_SEED} + scene index",
-            "batch_size": args.batch_size,
-        },  # fmt: skip
-        "headline_run": best,
-        **headline(result["mean"]),
-        "std": headline(result["std"]),
-        "runs": {
-            label: {**records[label], "mean": s["mean"], "std": s["std"]}
-            for label, s in scored.items()
-        },  # fmt: skip
-        "published": {"leres": LERES_PUBLISHED},
-    }
-    out["comparisons"] = [
-        {
-            "compared": [a, b],
-            "focal_rel_err_diff": paired_difference(
-                scored[a]["per_scene"]["pcm"]["focal_rel_err"],
-                scored[b]["per_scene"]["pcm"]["focal_rel_err"],
-            ),
-        }
-        for a, b in args.compare
-    ]
+    scenes = {"dataset": "synthetic", "split": args.split, "size": list(args.size),
+              "scene_seed": args.seed, "batch_size": args.batch_size}  # fmt: skip
+    command = "python scripts/eval_pcm.py " + shlex.join(argv or sys.argv[1:])
+    out = pcm_report(scored, records, best, scenes, args.compare, command)
     write_json(args.out, out)
     print(f"wrote {args.out} (headline: {best})")
     return 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
-import runpy
+import subprocess
 import sys
 from pathlib import Path
 
@@ -385,12 +385,11 @@ def test_parameter_count_is_the_official_readme_s(model_name):
 
 
 @pytest.mark.parametrize("model_name", ALL_MODELS)
-def test_converter_script_takes_every_official_model(model_name, tmp_path):
+def test_converter_takes_every_official_model(model_name, tmp_path):
     src, dst = tmp_path / f"{model_name}4.pth", tmp_path / f"{model_name}.pt"
     torch.save({k: v.float() if v.is_floating_point() else v
                 for k, v in official_state(model_name).items()}, src)  # fmt: skip
-    script = runpy.run_path(str(REPO / "scripts" / "convert_official.py"))
-    assert script["main"]([str(src), str(dst), "--from", "gp2", "--model", model_name]) == 0
+    assert convert_checkpoint(src, dst, "gp2", model_name) == dst
     assert load_model(dst).config["name"] == model_name
 
 
@@ -445,8 +444,10 @@ def test_script_writes_a_checkpoint_load_model_opens(tmp_path):
     }
     src, dst = tmp_path / "lite0_lrn4.pth", tmp_path / "lite0_lrn_gp2.pt"
     torch.save(official, src)
-    script = runpy.run_path(str(REPO / "scripts" / "convert_official.py"))
-    assert script["main"]([str(src), str(dst), "--from", "gp2", "--model", "lite0_lrn"]) == 0
+    command = [sys.executable, str(REPO / "scripts" / "convert_official.py"), str(src), str(dst)]
+    done = subprocess.run([*command, "--from", "gp2", "--model", "lite0_lrn"], capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
     model = load_model(dst)
     image = torch.rand(1, 3, 64, 64)
     with torch.no_grad():

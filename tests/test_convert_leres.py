@@ -10,7 +10,8 @@ official inference output ``d - min(d) + 0.01``.
 
 from __future__ import annotations
 
-import runpy
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -217,9 +218,10 @@ def test_mismatches_are_named(official, model):
 def test_script_writes_a_checkpoint_load_model_opens(official, tmp_path):
     src, dst = tmp_path / "res101.pth", tmp_path / "leres_gp2.pt"
     torch.save(release(official), src)
-    script = runpy.run_path(str(REPO / "scripts" / "convert_official.py"))
-    argv = [str(src), str(dst), "--from", "leres", "--model", "leres_resnext101"]
-    assert script["main"](argv) == 0
+    command = [sys.executable, str(REPO / "scripts" / "convert_official.py"), str(src), str(dst)]
+    command += ["--from", "leres", "--model", "leres_resnext101"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
     loaded = load_model(dst).double()
     image = torch.rand(1, 3, 64, 64, dtype=torch.float64)
     with torch.no_grad():

@@ -3,6 +3,8 @@
 import csv
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -153,9 +155,15 @@ def test_partial_download_is_refused_with_counts(world, tmp_path):
         eval_script.main([*argv, "--no-progress"])
 
 
-def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
-    compare = _script("compare")
+def _run(name, argv):
+    """``python scripts/<name>.py ARGV`` as a user runs it; its stdout."""
+    command = [sys.executable, str(SCRIPTS / f"{name}.py"), *map(str, argv)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
 
+
+def test_compare_ranks_methods_like_table_1(tmp_path):
     def summary(tum, nyu, sintel):
         cells = {"tum": ("delta1_err", tum), "nyu": ("delta1_err", nyu), "sintel": ("rel", sintel)}
         return {
@@ -175,24 +183,22 @@ def test_compare_ranks_methods_like_table_1(tmp_path, capsys):
         (tmp_path / name).mkdir()
         (tmp_path / name / "summary.json").write_text(json.dumps(summary(*values)))
     args = [f"{n}={tmp_path / n}" for n in "abc"]
-    assert compare.main([*args, "--out", str(tmp_path / "t.md")]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    lines = _run("compare", [*args, "--out", tmp_path / "t.md"]).splitlines()
     assert lines[0] == "| method | tum δ>1.25 | nyu δ>1.25 | sintel rel | rank |"
     # ranks a: 1,2,2 -> 1.67; b: 2,1,3 -> 2.00; c: 3,3,1 -> 2.33
     assert lines[2] == "| a | 0.100 | 0.200 | 0.300 | 1.67 |"
     assert lines[3].endswith("| 2.00 |") and lines[4].endswith("| 2.33 |")
     assert (tmp_path / "t.md").read_text().splitlines() == lines
-    assert compare.main([*args, "--alignment", "scale_shift"]) == 0
-    assert all(line.endswith("| 2.00 |") for line in capsys.readouterr().out.splitlines()[2:])
+    shifted = _run("compare", [*args, "--alignment", "scale_shift"]).splitlines()
+    assert all(line.endswith("| 2.00 |") for line in shifted[2:])
 
 
 @pytest.mark.parametrize("name", ["stanford2d3ds", "eth3d"])  # eth3d: a 4x larger image
 def test_visualize_writes_panels_and_point_clouds(world, tmp_path, name):
-    visualize = _script("visualize")
     truth = world["truths"][name]
     argv = ["--dataset", name, "--root", str(truth["root"]), "--num", "1", "--out", str(tmp_path)]
     argv += ["--predictions", str(world["base"] / "pred"), "--space", "log_depth"]
-    assert visualize.main(argv) == 0
+    _run("visualize", argv)
     sample_id = truth["ids"][0]
     panels = cv2.imread(str(tmp_path / name / f"{sample_id}.png"))
     height, width = truth["depth_m"][sample_id].shape

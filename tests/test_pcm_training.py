@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -31,9 +34,16 @@ from gp2.models.pcm import (
 )
 from tests.test_trainer import fit
 
+REPO = Path(__file__).resolve().parents[1]
 SIZE = [32, 32]
 TINY_PCM = {"num_points": 128, "width": 4, "grid": 8}
 SCENES = {"size": SIZE, "geometry": False}
+
+
+def run_script(name: str, argv: list[str]) -> subprocess.CompletedProcess:
+    """``python scripts/<name>.py ARGV`` as a user runs it."""
+    command = [sys.executable, str(REPO / "scripts" / f"{name}.py"), *argv]
+    return subprocess.run(command, capture_output=True, text=True, timeout=600)
 
 
 def pcm_tree(run_dir, max_steps: int, **sections) -> dict:
@@ -197,9 +207,7 @@ def test_recovered_focal_improves_over_training():
 
 
 def test_predict_focal_auto_writes_the_pcm_focal(tmp_path):
-    import importlib.util
     import json
-    from pathlib import Path
 
     import numpy as np
 
@@ -207,11 +215,6 @@ def test_predict_focal_auto_writes_the_pcm_focal(tmp_path):
     from gp2.evaluation.pointcloud import read_ply
     from gp2.models import build_model, predict, save_model
 
-    spec = importlib.util.spec_from_file_location(
-        "_gp2_predict_pcm", Path(__file__).resolve().parents[1] / "scripts" / "predict.py"
-    )
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
     torch.manual_seed(0)
     model = build_model("tiny_lrn").eval()
     checkpoint = save_model(tmp_path / "tiny.pt", model)
@@ -223,18 +226,19 @@ def test_predict_focal_auto_writes_the_pcm_focal(tmp_path):
     write_image_rgb(tmp_path / "img.png", image)
     argv = ["--checkpoint", str(checkpoint), "--input", str(tmp_path / "img.png"), "--out"]
     argv += [str(tmp_path / "out"), "--focal", "auto", "--no-progress", "--device", "cpu"]
-    with pytest.raises(SystemExit):  # argparse: a one-line usage error
-        script.main(argv)
-    assert script.main([*argv, "--pcm-checkpoint", str(pcm_path)]) == 0
-    entry = json.loads((tmp_path / "out" / "index.json").read_text())["png_range"]["img"]
+    assert run_script("predict", argv).returncode == 2  # argparse: no --pcm-checkpoint
+    done = run_script("predict", [*argv, "--pcm-checkpoint", str(pcm_path)])
+    assert done.returncode == 0, done.stderr[-2000:]
+    entry = json.loads((tmp_path / "out" / "index.json").read_text())["images"]["img.png"]
     depth = predict(model, image)["depth"][None, None]
     with torch.no_grad():
         expected = load_pcm(pcm_path).recover(depth)
     assert entry["focal_source"] == "pcm"
     assert entry["focal_px"] == pytest.approx(float(expected["focal_px"][0]), rel=1e-5)
+    assert entry["shift"] == pytest.approx(float(expected["shift"][0]), rel=1e-5, abs=1e-7)
     # Two steps of alpha = 0.8 from the 60-degree start: f = f60 / 0.8^2.
     assert entry["focal_px"] == pytest.approx(fov_focal_px(40) / 0.64, rel=1e-5)
-    points, _ = read_ply(tmp_path / "out" / "img.ply")
+    points, _ = read_ply(tmp_path / "out" / "img.png.ply")
     u = points[:, 0] / points[:, 2] * entry["focal_px"] + 27.5  # columns; cx = (W - 1) / 2
     assert u.min() == pytest.approx(0.0, abs=1e-3) and u.max() == pytest.approx(55.0, abs=1e-3)
 
@@ -253,17 +257,10 @@ def test_a_pcm_run_prints_its_metrics_and_writes_no_depth_table(tmp_path):
 
 
 def test_eval_pcm_reports_the_named_headline_with_the_issue_schema(tmp_path):
-    import importlib.util
     import json
-    from pathlib import Path
 
     from gp2.models import save_model
 
-    spec = importlib.util.spec_from_file_location(
-        "_gp2_eval_pcm", Path(__file__).resolve().parents[1] / "scripts" / "eval_pcm.py"
-    )
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
     paths = {}
     for label, alpha in (("identity", 1.0), ("shrunk", 0.8)):
         pcm = build_pcm(**TINY_PCM, normals=True)
@@ -274,7 +271,8 @@ def test_eval_pcm_reports_the_named_headline_with_the_issue_schema(tmp_path):
     argv = ["--num", "3", "--size", *map(str, SIZE), "--out", str(out), "--compare"]
     argv += ["identity", "shrunk", "--headline", "shrunk"]
     argv += [a for label, path in paths.items() for a in ("--run", f"{label}={path}")]
-    assert script.main(argv) == 0
+    done = run_script("eval_pcm", argv)
+    assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(out.read_text())
     runs = result["runs"]
     assert result["headline_run"] == "shrunk"  # named, whatever the scores
@@ -286,5 +284,4 @@ def test_eval_pcm_reports_the_named_headline_with_the_issue_schema(tmp_path):
     )
     assert set(result["point_rmse"]) == {"pcm", "fixed_60deg", "true_intrinsics", "no_recovery"}
     assert result["comparisons"][0]["compared"] == ["identity", "shrunk"]
-    with pytest.raises(SystemExit):
-        script.main([*argv, "--headline", "nobody"])
+    assert run_script("eval_pcm", [*argv, "--headline", "nobody"]).returncode == 2  # argparse

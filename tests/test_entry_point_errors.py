@@ -1,0 +1,101 @@
+"""Every command line that reads a torch file, run as a user types it, on a file that is not a
+checkpoint: one ``error:`` line naming the file, the bad-input exit code, no traceback and never
+torch's advice to turn ``weights_only`` off (which would run the file's pickled code)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gp2.cli import EXIT_CODES
+from gp2.data.io import write_image_rgb
+from gp2.evaluation.report import markdown_table
+from gp2.models import build_model, save_model
+
+REPO = Path(__file__).resolve().parents[1]
+BAD_INPUT = next(code for cls, code, _ in EXIT_CODES if cls is ValueError)
+# (script, argv): each reaches its torch-file read before any long work; {bad} is the file.
+ENTRY_POINTS = {
+    "eval": ("eval", "--datasets synthetic --checkpoint {bad} --out o"),
+    "predict": ("predict", "--checkpoint {bad} --input img.png --out o"),
+    "visualize": ("visualize", "--dataset synthetic --checkpoint {bad} --out o"),
+    "convert_official": ("convert_official", "{bad} o.pt --from gp2 --model lite0_lrn"),
+    "export_onnx": ("export_onnx", "o.onnx --checkpoint {bad}"),
+    "eval_pcm": ("eval_pcm", "--run a={bad} --num 1 --size 32 32 --out o.json"),
+}
+# visualize --pcm-checkpoint and predict --focal auto read theirs with load_pcm, as eval_pcm does.
+
+
+def write_bad_file(folder: Path, kind: str) -> Path:
+    """A file torch cannot read as a checkpoint with ``weights_only=True``."""
+    path = folder / f"{kind}.pt"
+    if kind == "truncated":
+        whole = folder / "whole.pt"
+        save_model(whole, build_model("tiny_lrn"))
+        data = whole.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "not_torch":
+        path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4)
+    else:  # pickled code: an object only full unpickling would rebuild
+        torch.save({"model": argparse.Namespace(x=1)}, path, _use_new_zipfile_serialization=False)
+    return path
+
+
+def run_script(name: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    command = [sys.executable, str(REPO / "scripts" / f"{name}.py"), *argv]
+    return subprocess.run(command, capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+CASES = [(entry, kind) for entry in ENTRY_POINTS for kind in ("truncated", "not_torch")]
+CASES.append(("predict", "pickled_code"))
+
+
+def test_a_bad_torch_file_is_one_error_line_naming_it(tmp_path):
+    image = np.random.default_rng(0).integers(0, 255, (40, 56, 3), dtype=np.uint8)
+    write_image_rgb(tmp_path / "img.png", image)
+    bad = {kind: write_bad_file(tmp_path, kind) for kind in {kind for _, kind in CASES}}
+
+    def attempt(case: tuple[str, str]) -> tuple[tuple[str, str], subprocess.CompletedProcess]:
+        script, argv = ENTRY_POINTS[case[0]]
+        return case, run_script(script, argv.format(bad=bad[case[1]]).split(), tmp_path)
+
+    # Side by side: each process spends seconds importing torch and timm.
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        done = dict(pool.map(attempt, CASES))
+    for (entry, kind), result in done.items():
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        where = f"{entry} on a {kind} file: {result.stderr[-1500:]}"
+        assert result.returncode == BAD_INPUT, where
+        assert len(lines) == 1 and lines[0].startswith("error: "), where
+        assert str(bad[kind]) in lines[0] and "Traceback" not in result.stderr, where
+        assert "weights_only=False" not in result.stdout + result.stderr, where
+    assert not (tmp_path / "o").exists()  # nothing was written before the file was read
+
+
+def test_compare_refuses_a_file_that_is_not_an_eval_summary_in_one_line(tmp_path):
+    (tmp_path / "binary.json").write_bytes(bytes(range(128, 256)))
+    (tmp_path / "index.json").write_text(json.dumps({"format": "gp2-predictions-2", "images": {}}))
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = list(pool.map(lambda name: run_script("compare", [name], tmp_path),
+                             ["binary.json", "index.json"]))  # fmt: skip
+    for name, result in zip(["binary.json", "index.json"], done):
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert result.returncode == BAD_INPUT and len(lines) == 1, result.stderr[-1500:]
+        assert lines[0].startswith(f"error: {name} is not ") and "summary.json" in lines[0]
+
+
+def test_compare_sorts_the_ranked_table_best_first():
+    def summary(delta: float) -> dict:
+        return {"tum": {"scale": {"delta1_err": delta}, "default_alignment": "scale"}}
+
+    table = markdown_table({"worst": summary(0.3), "best": summary(0.1), "mid": summary(0.2)})
+    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:]]
+    assert rows == ["best", "mid", "worst"]
