@@ -36,7 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("results", nargs="+", metavar="[NAME=]RESULT")
     choices = ("default", *(a.value for a in ALIGNMENTS))
-    parser.add_argument("--alignment", choices=choices, default="default")
+    parser.add_argument(
+        "--alignment", choices=choices, default="default", help="default: per output space"
+    )
     parser.add_argument("--out", type=Path, help="also write the table here")
     args = parser.parse_args(argv)
     results = {}

@@ -37,16 +37,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=CKPT")
     parser.add_argument("--num", type=int, default=200, help="held-out scenes")
-    parser.add_argument("--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"))
+    parser.add_argument(
+        "--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"), help="scene size"
+    )
     parser.add_argument("--seed", type=int, default=0, help="scene seed of the split")
     parser.add_argument(
         "--split", choices=("test", "val"), default="test",
         help="held-out scenes: test (the reported figures) or val (to choose between designs)",
     )  # fmt: skip
-    parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("A", "B"))
+    parser.add_argument("--batch-size", type=int, default=16, help="scenes per batch")
+    parser.add_argument(
+        "--compare",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("A", "B"),
+        help="paired comparison of two runs",
+    )
     parser.add_argument("--headline", help="the run the table reports (default: the first --run)")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "pcm.json")
+    parser.add_argument(
+        "--out", type=Path, default=REPO / "docs" / "results" / "pcm.json", help="results file"
+    )
     args = parser.parse_args(argv)
     runs = {}
     for item in args.run:

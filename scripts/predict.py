@@ -8,11 +8,10 @@ Per input ``IN/a/x.jpg`` (``DIR`` is searched recursively), under ``OUT``: ``a/x
 ``[H,W]`` in ``--space``, at the image's resolution), ``a/x.jpg.png`` (the same map as a 16-bit
 PNG), ``a/x.jpg_vis.png`` (image | depth | colour bar) and, with ``--fov`` (horizontal, degrees)
 or ``--focal`` (pixels; ``auto``: the trained point-cloud module's, docs/design.md §5), the point
-cloud ``a/x.jpg.ply``. ``OUT/index.json`` says, per input, what its maps hold (depth up to scale
-...), the 16-bit PNG's mapping (``png_min``/``png_max``), the focal (``focal_px``,
-``focal_source``, ``shift``) and which run wrote it (code, checkpoint sha256, settings); a rerun
-into ``OUT`` merges into it. The network's shorter side is the one the checkpoint was trained at
-(``--short-side`` overrides; 384 when it does not say). Refused before anything is written: an
+cloud ``a/x.jpg.ply``. ``OUT/index.json`` (merged across runs) says per input what its maps
+hold, the 16-bit PNG's ``png_min``/``png_max``, the focal and the run (code, checkpoint sha256).
+The network's shorter side is the checkpoint's training one (``--short-side`` overrides; 384 when
+it does not say). Refused before anything is written: an
 ``OUT`` in an input folder, an output outside ``OUT`` or over a file ``index.json`` does not list
 as this image's. An unreadable image is named and skipped; the others are written, and the exit
 code is then 6. ``--fast`` runs the library's inference fast path and prints what it cost.
@@ -46,7 +45,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--input", required=True, help="an image, a folder (recursive) or a glob")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     spaces = [s.value for s in PredictionSpace]
-    parser.add_argument("--space", choices=spaces, default=PredictionSpace.DEPTH.value)
+    parser.add_argument(
+        "--space", choices=spaces, default=PredictionSpace.DEPTH.value, help="space of the maps"
+    )
     camera = parser.add_mutually_exclusive_group()
     camera.add_argument(
         "--fov", type=files.fov_degrees, help="horizontal FoV, (0, 180) degrees: PLY"
@@ -54,7 +55,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     camera.add_argument("--focal", type=files.focal_pixels, help="focal (pixels > 0) or auto: PLY")
     parser.add_argument("--pcm-checkpoint", type=Path, help="trained PCM for --focal auto")
     parser.add_argument("--batch-size", type=int, default=4, help="images per forward pass")
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument(
+        "--device", default="cuda" if torch.cuda.is_available() else "cpu", help="torch device"
+    )
     parser.add_argument(
         "--short-side", type=int, help="network shorter side (px); None: the trained one, else 384"
     )
@@ -100,9 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         model = optimize_for_inference(model)
         print(f"fast path: prepared in {time.perf_counter() - start:.1f} s")
     index.start_run(files.run_record(model, args.checkpoint or args.weights, settings, why))
-    report = files.predict_files(
-        model, planned, index, settings, pcm, progress=not args.no_progress
-    )
+    progress = not args.no_progress
+    report = files.predict_files(model, planned, index, settings, pcm, progress=progress)
     builds = frozen_build_seconds(model)
     if builds:
         cells = ", ".join(f"{shape} {seconds:.1f} s" for shape, seconds in builds.items())

@@ -52,16 +52,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--weights", type=Path)
     parser.add_argument("--space", choices=PREDICTION_SPACES)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--split", default=None)
+    parser.add_argument("--split", help="split (default: the protocol's; PCM scenes: test)")
     parser.add_argument("--num", type=int, default=4, help="samples to draw (the first N)")
     parser.add_argument(
-        "--alignment", choices=[a.value for a in ALIGNMENTS], default=Alignment.SCALE.value
-    )
+        "--alignment", choices=[a.value for a in ALIGNMENTS], default=Alignment.SCALE.value,
+        help="how the prediction is aligned to the GT",
+    )  # fmt: skip
     parser.add_argument("--ascii", action="store_true", help="ASCII PLY (default: binary)")
     parser.add_argument(
         "--short-side", type=int, help="network shorter side (px); None: the trained one, else 384"
     )
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument(
+        "--device", default="cuda" if torch.cuda.is_available() else "cpu", help="torch device"
+    )
     args = parser.parse_args(argv)
     if args.predictions is not None and args.space is None:
         parser.error("--predictions needs --space")
