@@ -13,12 +13,17 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from gp2.cli import EXIT_CODES
 from gp2.data.io import write_image_rgb
 from gp2.evaluation.report import markdown_table
-from gp2.models import build_model, save_model
+from gp2.experiments.pcm_report import run_record
+from gp2.models import build_model, load_model, save_model
+from gp2.models.convert import convert_checkpoint
+from gp2.models.io import load_eval_model
+from gp2.models.pcm import load_pcm
 
 REPO = Path(__file__).resolve().parents[1]
 BAD_INPUT = next(code for cls, code, _ in EXIT_CODES if cls is ValueError)
@@ -99,3 +104,32 @@ def test_compare_sorts_the_ranked_table_best_first():
     table = markdown_table({"worst": summary(0.3), "best": summary(0.1), "mid": summary(0.2)})
     rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:]]
     assert rows == ["best", "mid", "worst"]
+
+
+LOADERS = {
+    "load_model": lambda path: load_model(path),
+    "load_eval_model weights": lambda path: load_eval_model(None, "tiny_lrn", path),
+    "load_pcm": lambda path: load_pcm(path),
+    "convert_checkpoint": lambda path: convert_checkpoint(
+        path, path.with_suffix(".out"), "gp2", "lite0_lrn"
+    ),  # fmt: skip
+    "eval_pcm run_record": lambda path: run_record(path),
+}
+
+
+@pytest.mark.parametrize("kind", ["truncated", "not_torch", "pickled_code", "a_tensor"])
+@pytest.mark.parametrize("loader", sorted(LOADERS))
+def test_every_loader_names_a_bad_file_in_one_line(tmp_path, loader, kind):
+    if kind == "a_tensor":  # a torch file, but no state dict
+        path = tmp_path / "tensor.pt"
+        torch.save(torch.zeros(3), path)
+    else:
+        path = write_bad_file(tmp_path, kind)
+    try:
+        LOADERS[loader](path)
+    except ValueError as err:
+        message = str(err)
+    else:
+        assert kind == "a_tensor" and loader == "eval_pcm run_record"  # it reads no weights
+        return
+    assert str(path) in message and "\n" not in message and "weights_only=False" not in message

@@ -96,6 +96,11 @@ def convert_checkpoint(
     if not src.is_file():
         raise FileNotFoundError(f"official checkpoint {str(src)!r} does not exist")
     state = load_torch_file(src, "official checkpoint")
+    if not isinstance(state, dict):
+        raise ValueError(
+            f"official checkpoint {src} holds a {type(state).__name__}, not a state dict; give "
+            f"the released .pth file as downloaded"
+        )
     convert = CONVERTERS.get(source)
     model = build_model(model_name)
     model.load_state_dict(convert(state, model))
