@@ -7,6 +7,7 @@
 _base_: [base/default.yaml, base/lrn_recipe.yaml]
 model:
   name: lite0_lrn
+  pretrained: imagenet   # timm:tf_efficientnet_lite0.in1k, the official Lite0-LRN's start
 data:
   train:
     - name: nyu_raw

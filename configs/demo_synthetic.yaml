@@ -11,6 +11,7 @@
 _base_: [base/default.yaml]
 model:
   name: unet_small
+  pretrained: none       # trained from scratch on purpose: unet_small has no pretrained encoder
 data:
   roots: {synthetic: null}        # rendered procedurally, nothing on disk
   train:

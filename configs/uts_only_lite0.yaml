@@ -2,6 +2,7 @@
 _base_: [base/default.yaml, base/lrn_recipe.yaml, base/uts_mix.yaml, base/eval_zero_shot.yaml]
 model:
   name: lite0_lrn
+  pretrained: imagenet   # timm:tf_efficientnet_lite0.in1k, the official Lite0-LRN's start
 loss:
   name: uts_only
 train:

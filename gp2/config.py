@@ -93,7 +93,13 @@ class ModelConfig:
     name: str
     """Model preset, e.g. ``lite0_lrn``, ``b5_lrn``, ``small_lrn``, ``leres_resnext101``."""
     pretrained: str | None = None
-    """Local file with encoder weights (no download), or null for random init."""
+    """The encoder's initial weights (checked where the model is built, gp2.models.pretrained):
+    ``none`` (or null, the default): random init, on purpose; ``imagenet``: the ImageNet-1k
+    weights recorded for the encoder (the paper recipes': those the official models started
+    from), fetched by timm into its hub cache on first use; ``timm:<name>.<tag>``: any timm
+    pretrained weights of the encoder's architecture; or a path to a local weights file in
+    timm's layout (.pth/.pt/.bin/.safetensors/.ckpt), the way to run offline. Any other value
+    is an error listing these."""
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Extra keyword arguments of ``build_model``."""
     channels_last: bool = True

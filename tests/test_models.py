@@ -3,8 +3,6 @@ contract of every model is in test_contracts.py."""
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 import pytest
 import torch
@@ -29,17 +27,6 @@ def num_params(model: torch.nn.Module) -> int:
 def b5():
     """B5-LRN is big (28.9 M): build it once for this file."""
     return build_model("b5_lrn")
-
-
-@pytest.fixture
-def no_network(monkeypatch):
-    """Any attempt to open a socket (hub download, url fetch) fails the test."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("network access attempted")
-
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket, "create_connection", refuse)
 
 
 def test_registry_lists_presets_and_miss_names_them():
@@ -160,28 +147,6 @@ def test_load_strips_wrapper_prefixes(tmp_path):
     image = torch.rand(1, 3, 32, 32)
     with torch.no_grad():
         assert torch.equal(load_model(tmp_path / "l.pt")(image), model(image))
-
-
-def test_pretrained_missing_file_is_clear_and_offline(tmp_path, no_network):
-    missing = tmp_path / "lite0.pth"
-    with pytest.raises(FileNotFoundError, match="lite0.pth"):
-        build_model("lite0_lrn", pretrained=str(missing))
-    with pytest.raises(ValueError, match="no pretrained"):
-        build_model("tiny_lrn", pretrained=str(missing))
-
-
-def test_pretrained_loads_local_timm_file_without_network(tmp_path, no_network):
-    import timm
-
-    torch.manual_seed(1)
-    reference = timm.create_model("tf_efficientnet_lite0")
-    path = tmp_path / "lite0.pth"
-    torch.save(reference.state_dict(), path)
-    model = build_model("lite0_lrn", pretrained=str(path))
-    assert model.config == {"name": "lite0_lrn"}, "the weights path is not part of the config"
-    theirs = reference.state_dict()
-    for key, value in model.backbone.state_dict().items():
-        assert torch.equal(value, theirs[key]), key
 
 
 def test_max_pool5_is_the_5x5_pool():

@@ -19,11 +19,11 @@ Two kinds:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
-import timm
 import torch
 from torch import Tensor, nn
+
+from gp2.models.pretrained import create_timm_model
 
 STEM = "stem"
 # A tap: the stem, a stage index (its last block's output) or (stage, block) inside a stage.
@@ -34,12 +34,13 @@ class TimmTaps(nn.Module):
     """A timm EfficientNet trunk that returns the outputs of ``taps`` (``"stem"`` or a block index).
 
     Blocks after the last tap, the 1x1 ``conv_head`` and the classifier are dropped: GP² never
-    uses them, and the official parameter counts exclude them.
+    uses them, and the official parameter counts exclude them. ``pretrained``: a choice of
+    :mod:`gp2.models.pretrained`; ``pretrained_info`` records what was loaded.
     """
 
     def __init__(self, timm_name: str, taps: Sequence[Tap], pretrained: str | None = None):
         super().__init__()
-        trunk = _create_timm(timm_name, pretrained)
+        trunk, self.pretrained_info = create_timm_model(timm_name, pretrained)
         self.timm_name = timm_name
         self.taps = tuple(taps)
         last = max(t[0] if isinstance(t, tuple) else t for t in self.taps if t != STEM)
@@ -59,23 +60,6 @@ class TimmTaps(nn.Module):
             if stage_index in self.taps:
                 features.append(x)
         return features
-
-
-def _create_timm(timm_name: str, pretrained: str | None) -> nn.Module:
-    """timm model with random init, or ImageNet weights from a local file (never the hub)."""
-    if pretrained is None:
-        return timm.create_model(timm_name, pretrained=False)
-    path = Path(pretrained)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"backbone weights file {str(path)!r} does not exist; gp2 never downloads weights: "
-            f"save the timm '{timm_name}' state dict (.pth or .safetensors) there or pass "
-            "pretrained=None"
-        )
-    # With ``file`` in the cfg overlay timm resolves the source to that file before any hub/url.
-    return timm.create_model(
-        timm_name, pretrained=True, pretrained_cfg_overlay=dict(file=str(path))
-    )
 
 
 class ConvBNAct(nn.Sequential):

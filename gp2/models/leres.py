@@ -30,9 +30,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gp2.models.backbones import _create_timm, _probe
+from gp2.models.backbones import _probe
 from gp2.models.io import describe_mismatch
 from gp2.models.lrn import DepthModel
+from gp2.models.pretrained import create_timm_model
 from gp2.registry import MODELS
 
 LERES_CHANNELS = [256, 512, 1024, 2048]
@@ -60,7 +61,7 @@ class ResNeXtLayers(nn.Module):
 
     def __init__(self, timm_name: str = "resnext101_32x8d", pretrained: str | None = None):
         super().__init__()
-        trunk = _create_timm(timm_name, pretrained)
+        trunk, self.pretrained_info = create_timm_model(timm_name, pretrained)
         self.timm_name = timm_name
         for name in ("conv1", "bn1", "act1", "maxpool", "layer1", "layer2", "layer3", "layer4"):
             setattr(self, name, getattr(trunk, name))
@@ -209,7 +210,8 @@ def leres_resnext101(pretrained: str | None = None, output: str = "official") ->
     """LeReS DepthNet: timm ``resnext101_32x8d`` layers 1-4 + the FTB/FFM/AO decoder.
 
     Args:
-        pretrained: local timm ``resnext101_32x8d`` ImageNet weights file, or None.
+        pretrained: a choice of :mod:`gp2.models.pretrained`; ``imagenet`` is the torchvision
+            ImageNet file LeReS started from.
         output: ``"official"`` (log of the official inference depth) or ``"log_depth"``.
     """
     encoder = ResNeXtLayers("resnext101_32x8d", pretrained)

@@ -2,9 +2,12 @@
 
 A preset is a function ``preset(pretrained=None, **kw) -> nn.Module`` registered with
 ``@MODELS.register("name")``; the module predicts ``log_depth`` and says so in ``output_space``.
+``pretrained`` is a choice of :mod:`gp2.models.pretrained` (``none``, ``imagenet``,
+``timm:<name>.<tag>``, a file); an encoder that loads weights records ``pretrained_info``.
 :func:`build_model` attaches ``.config = {"name": name, **kw}`` so that a checkpoint can rebuild
-the model without anything else. Other model families (``leres.py``, ``pcm.py``) register their
-presets the same way; ``gp2.models`` imports every module of the package.
+the model without anything else, and ``.pretrained_info`` (what the encoder started from).
+Other model families (``leres.py``, ``pcm.py``) register their presets the same way;
+``gp2.models`` imports every module of the package.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ from typing import Any
 
 from torch import nn
 
+from gp2.errors import ConfigError
 from gp2.models.backbones import STEM, ConvEncoder, Tap, TimmTaps
 from gp2.models.lrn import DepthModel, LRNDecoder
+from gp2.models.pretrained import KEY, NONE, wants_weights
 from gp2.models.unet import UNetDecoder, UNetEncoder
 from gp2.registry import MODELS
 
@@ -68,13 +73,24 @@ def build_model(name: str, pretrained: str | None = None, **kw: Any) -> nn.Modul
 
     Args:
         name: a registered preset (see :func:`model_names`); a miss lists the known names.
-        pretrained: path of a local backbone weights file (timm layout, ``.pth``/``.safetensors``),
-            or None for random init. Not stored in ``config``: checkpoints carry all weights.
+        pretrained: the encoder's initial weights, a choice of :mod:`gp2.models.pretrained`:
+            None / ``"none"`` (random init), ``"imagenet"``, ``"timm:<name>.<tag>"`` or a local
+            file. Not stored in ``config``: checkpoints carry all weights.
         **kw: preset options; stored in ``config``, so they must be plain Python values.
+
+    The model's ``pretrained_info`` is ``{"source": ..., "sha256": ...}`` of the loaded weights
+    file, or None for random init.
     """
     model = MODELS.get(name)(pretrained=pretrained, **kw)
     model.config = {"name": name, **kw}
+    model.pretrained_info = _loaded_weights(model)
     return model
+
+
+def _loaded_weights(model: nn.Module) -> dict[str, str] | None:
+    """The ``pretrained_info`` an encoder inside ``model`` recorded (one per model)."""
+    infos = [m.pretrained_info for m in model.modules() if getattr(m, "pretrained_info", None)]
+    return infos[0] if infos else None
 
 
 def model_names() -> list[str]:
@@ -94,8 +110,9 @@ def _create_lrn(
 def official_lrn(name: str, pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
     """A released GP² model ``name`` (a key of :data:`OFFICIAL_ENCODERS`): its encoder with the
     official taps + the LRN decoder; parameters as the official README (M): mn 2.4, lite0 3.6,
-    b0 4.2, b1 6.7, b2 8, b3 11, b4 18, b5 29. ``pretrained``: timm ImageNet weights of the
-    encoder (a local file)."""
+    b0 4.2, b1 6.7, b2 8, b3 11, b4 18, b5 29. ``pretrained``: the encoder's initial weights
+    (``imagenet``: those the official model started from, see
+    :data:`gp2.models.pretrained.IMAGENET_WEIGHTS`)."""
     spec = OFFICIAL_ENCODERS[name]
     encoder = TimmTaps(spec.timm_name, spec.taps, pretrained)
     model = _create_lrn(encoder, num_stages, spec.channels)
@@ -133,5 +150,8 @@ def unet_small(pretrained: str | None = None) -> DepthModel:
 
 
 def _no_weights(name: str, pretrained: str | None) -> None:
-    if pretrained is not None:
-        raise ValueError(f"{name} has no pretrained backbone; got pretrained={pretrained!r}")
+    if wants_weights(pretrained):
+        raise ConfigError(
+            f"{KEY}={str(pretrained)[:120]}: {name} has no pretrained encoder (a gp2 network "
+            f"trained from scratch); set {KEY}={NONE}"
+        )
