@@ -16,9 +16,11 @@ import torch
 
 import gp2.evaluation  # noqa: F401  (registers the metrics)
 from gp2.data import build_dataset, dataset_names
+from gp2.errors import ConfigError
 from gp2.evaluation.metrics import POINT_METRICS
 from gp2.losses import build_loss, loss_names
 from gp2.models import build_model, model_names
+from gp2.models.lrn import input_multiple
 from gp2.models.pcm import pcm_loss, pcm_training_pair
 from gp2.registry import DATASETS, METRICS
 from gp2.structures import PredictionSpace, Supervision, TargetKind, gt_grid_fits
@@ -26,17 +28,28 @@ from tests.fixtures.registry import FIXTURES
 
 # --- models -------------------------------------------------------------------------------------
 
-MODEL_INPUT = (2, 3, 32, 64)
+# Each model sees [2, 3, m, 2m] with m its input multiple (32; a ViT's patch size).
+MODEL_BATCH = 2
+# Options a registered entry needs to build (the generic timm entries name their encoder).
+MODEL_OPTIONS = {
+    "timm_lrn": {"encoder": "resnet18"},
+    "timm_dpt": {"encoder": "vit_tiny_patch16_224"},
+}
 # Models that are inference chains, not networks trained end to end by the depth losses.
 INFERENCE_CHAINS = {
     "leres_pcm": "LeReS + PCM: the PCM regressors start at the identity (zero-init heads) and "
     "are trained apart with pcm_loss on pcm_training_pair; the depth losses train the depth model",
 }
 # Parameters that get no gradient at init, by construction, per model.
+# timm ResNets and RegNets zero-init the last BN of every residual block (zero_init_last), so
+# the branch in front of it learns only once that BN's weight moves.
+_RESNET_BRANCH = re.compile(r"backbone\.(trunk\.)?layer\d\.\d+\.(conv[123]|bn[12])\.")
 NO_GRADIENT_AT_INIT = {
-    # timm ResNets zero-init the last BN of every residual block (zero_init_last), so the
-    # branch in front of it learns only once that BN's weight moves.
-    "leres_resnext101": re.compile(r"backbone\.layer\d\.\d+\.(conv[123]|bn[12])\."),
+    "leres_resnext101": _RESNET_BRANCH,
+    "resnet50_lrn": _RESNET_BRANCH,
+    # resnet18: basic blocks, bn2 last
+    "timm_lrn": re.compile(r"backbone\.trunk\.layer\d\.\d+\.(conv1|bn1|conv2)\."),
+    "regnetx_lrn": re.compile(r"backbone\.trunk\.s\d\.b\d+\.(conv[12]\.|conv3\.conv\.)"),
 }
 # The training loss is invariant to a constant shift of log depth, so a bias added to the
 # output has a gradient that is zero up to rounding: exactly 0.0 for some presets (b0_lrn).
@@ -45,19 +58,26 @@ ZERO_UP_TO_ROUNDING = re.compile(r"^decoder\.head\.bias$")
 
 def _built(name: str) -> torch.nn.Module:
     torch.manual_seed(0)
-    return build_model(name)
+    return build_model(name, **MODEL_OPTIONS.get(name, {}))
+
+
+def _input(model: torch.nn.Module, seed: int) -> torch.Tensor:
+    multiple = input_multiple(model)
+    shape = (MODEL_BATCH, 3, multiple, 2 * multiple)
+    return torch.rand(*shape, generator=torch.Generator().manual_seed(seed))
 
 
 @pytest.mark.parametrize("name", model_names())
 def test_model_forward_gives_finite_log_depth_per_image(name):
     model = _built(name).eval()
     assert PredictionSpace(model.output_space) == PredictionSpace.LOG_DEPTH
-    assert model.config == {"name": name}
-    image = torch.rand(*MODEL_INPUT, generator=torch.Generator().manual_seed(1))
+    assert model.config == {"name": name, **MODEL_OPTIONS.get(name, {})}
+    assert model.pretrained_info is None, "built without weights"
+    image = _input(model, seed=1)
     with torch.no_grad():
         log_depth = model(image)
         alone = model(image[1:])
-    batch, _, height, width = MODEL_INPUT
+    batch, _, height, width = image.shape
     assert log_depth.shape == (batch, 1, height, width) and log_depth.dtype == torch.float32
     assert torch.isfinite(log_depth).all()
     assert log_depth[0].std() > 0, "a constant map says nothing about geometry"
@@ -65,11 +85,19 @@ def test_model_forward_gives_finite_log_depth_per_image(name):
     torch.testing.assert_close(alone, log_depth[1:], rtol=1e-4, atol=1e-4)
 
 
+def test_the_entries_given_options_need_them():
+    assert set(MODEL_OPTIONS) <= set(model_names())
+    for name in MODEL_OPTIONS:
+        with pytest.raises(ConfigError, match="needs model.options.encoder"):
+            build_model(name)
+
+
 @pytest.mark.parametrize("name", [n for n in model_names() if n not in INFERENCE_CHAINS])
 def test_model_trains_through_a_depth_loss(name):
     model = _built(name).train()
-    log_depth = model(torch.rand(*MODEL_INPUT, generator=torch.Generator().manual_seed(2)))
-    depth = torch.rand(MODEL_INPUT[0], 1, *MODEL_INPUT[2:]) + 0.5
+    image = _input(model, seed=2)
+    log_depth = model(image)
+    depth = torch.rand(MODEL_BATCH, 1, *image.shape[2:]) + 0.5
     mask = torch.ones_like(depth, dtype=torch.bool)
     total, _ = build_loss("gp2")(log_depth, depth, mask, torch.tensor([True, False]))
     total.sum().backward()
@@ -87,7 +115,7 @@ def test_model_trains_through_a_depth_loss(name):
 @pytest.mark.parametrize("name", sorted(INFERENCE_CHAINS))
 def test_inference_chain_is_deterministic_and_trains_its_own_way(name):
     model = _built(name).eval()
-    image = torch.rand(*MODEL_INPUT, generator=torch.Generator().manual_seed(3))
+    image = _input(model, seed=3)
     with torch.no_grad():
         assert torch.equal(model(image), model(image)), "eval must pick the same points"
     depth = torch.rand(2, 1, 32, 32, generator=torch.Generator().manual_seed(4)) + 1.0

@@ -69,6 +69,11 @@ IMAGENET_WEIGHTS = {
     "mobilenetv2_100": "mobilenetv2_100.ra_in1k",
     # LeReS: torchvision's resnext101_32x8d-8ba56ff5.pth, this tag's source.
     "resnext101_32x8d": "resnext101_32x8d.tv_in1k",
+    # The timm_lrn presets (no official counterpart): ImageNet-1k-only weights, as the paper's.
+    "convnext_tiny": "convnext_tiny.fb_in1k",
+    "resnet50": "resnet50.a1_in1k",
+    "regnetx_032": "regnetx_032.tv2_in1k",
+    "tf_efficientnetv2_s": "tf_efficientnetv2_s.in1k",
 }
 
 
