@@ -12,7 +12,7 @@ from gp2.models import (
     build_model,
     load_model,
     model_names,
-    network_size,
+    network_input_size,
     predict,
     save_model,
 )
@@ -86,9 +86,9 @@ def test_crp_returns_mean_of_five_terms():
 
 
 def test_network_size_short_side_and_multiple():
-    assert network_size(481, 643) == (384, 512)
-    assert network_size(643, 481) == (512, 384)
-    assert network_size(100, 100, short_side=64) == (64, 64)
+    assert network_input_size(481, 643) == (384, 512)
+    assert network_input_size(643, 481) == (512, 384)
+    assert network_input_size(100, 100, short_side=64) == (64, 64)
 
 
 def test_predict_any_size_numpy_and_points():
@@ -104,7 +104,7 @@ def test_predict_any_size_numpy_and_points():
     assert model.training, "predict must restore the training mode"
 
 
-def test_predict_batch_tensor_matches_forward_at_network_size():
+def test_predict_batch_tensor_matches_forward_at_network_input_size():
     model = build_model("tiny_lrn").eval()
     image = torch.rand(2, 3, 64, 96)
     out = predict(model, image, short_side=64)

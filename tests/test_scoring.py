@@ -53,7 +53,7 @@ def test_network_input_size_uses_the_official_rounding():
     assert network_input_size(480, 640) == (384, 512)
     assert network_input_size(100, 100, short_side=64) == (64, 64)
     assert network_input_size(10, 2000, short_side=8, multiple=32) == (32, 1600)
-    assert models.network_size is network_input_size  # predict() and the evaluator share it
+    assert models.network_input_size is network_input_size  # predict() and the evaluator share it
 
 
 class _Recorder(nn.Module):

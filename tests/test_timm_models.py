@@ -7,7 +7,6 @@ Each model is built once per file; tests that train work on a copy.
 from __future__ import annotations
 
 import copy
-import warnings
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from gp2.errors import ConfigError
 from gp2.losses import build_loss
 from gp2.models import build_model, load_model, predict, save_model
 from gp2.models.dpt import DPT_PRESETS
+from gp2.models.export import export_onnx
 from gp2.models.inference import network_input_size, optimize_for_inference
 from gp2.models.lrn import input_multiple
 from gp2.models.timm_encoders import input_normalization
@@ -194,19 +194,11 @@ def test_options_and_names_fail_with_one_line():
 # --- ONNX ----------------------------------------------------------------------------------------
 
 
-def export_onnx(model: torch.nn.Module, path, size: tuple[int, int], dynamic_size: bool):
-    """An onnxruntime session of ``model`` exported as scripts/export_onnx.py does (TorchScript
-    exporter, opset 17), with a dynamic batch and, if asked, dynamic height and width."""
+def exported(model: torch.nn.Module, path):
+    """An onnxruntime session of ``model`` written by gp2.models.export.export_onnx."""
     pytest.importorskip("onnx", reason="optional extra: pip install -e .[onnx]")
     onnxruntime = pytest.importorskip("onnxruntime", reason="optional extra")
-    axes = {0: "batch", 2: "height", 3: "width"} if dynamic_size else {0: "batch"}
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # tracer warnings about size-derived Python ints
-        torch.onnx.export(
-            model, (torch.rand(1, 3, *size),), str(path), dynamo=False, opset_version=17,
-            input_names=["image"], output_names=["log_depth"],
-            dynamic_axes={"image": axes, "log_depth": axes},
-        )  # fmt: skip
+    export_onnx(model, path)
     return onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
@@ -221,7 +213,7 @@ def onnx_error(session, model: torch.nn.Module, size: tuple[int, int]) -> float:
 
 def test_onnx_export_of_a_cnn_has_dynamic_size_and_matches_torch(tmp_path):
     model = built("timm_lrn-resnet18")
-    session = export_onnx(model, tmp_path / "cnn.onnx", (64, 96), dynamic_size=True)
+    session = exported(model, tmp_path / "cnn.onnx")
     assert max(onnx_error(session, model, size) for size in [(64, 96), (96, 64), (32, 64)]) < 1e-4
 
 
@@ -231,5 +223,6 @@ def test_onnx_export_of_a_vit_at_its_grid_matches_torch(tmp_path):
     model = built("timm_dpt-vit_tiny_patch16_224")
     grid = tuple(model.backbone.trunk.patch_embed.grid_size)
     size = (grid[0] * model.input_multiple, grid[1] * model.input_multiple)  # 224 x 224
-    session = export_onnx(model, tmp_path / "vit.onnx", size, dynamic_size=False)
+    assert model.backbone.export_size == size
+    session = exported(model, tmp_path / "vit.onnx")
     assert onnx_error(session, model, size) < 1e-4

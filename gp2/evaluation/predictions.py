@@ -31,6 +31,7 @@ from gp2.errors import SampleReadError
 from gp2.evaluation.scoring import Frame, as_framed
 from gp2.fileio import atomic_path
 from gp2.models.inference import DEFAULT_MAX_PIXELS, check_network_size, network_input_size
+from gp2.models.lrn import input_multiple
 from gp2.paths import check_relative_name, contained
 from gp2.structures import PredictionSpace, Sample
 
@@ -80,7 +81,10 @@ def model_predictor(
     (``None``: no cap)."""
 
     def predict(samples: list[Sample]) -> list[Tensor]:
-        sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
+        sizes = [
+            network_input_size(*s["image"].shape[-2:], short_side, input_multiple(model))
+            for s in samples
+        ]
         for sample, size in zip(samples, sizes):
             check_network_size(tuple(sample["image"].shape[-2:]), size, max_pixels)
         images = [resize_image(s["image"], size) for s, size in zip(samples, sizes)]

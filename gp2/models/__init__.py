@@ -7,7 +7,7 @@ new model family only needs a module with ``@MODELS.register("name")`` presets.
 import importlib
 import pkgutil
 
-from gp2.models.inference import network_size, predict
+from gp2.models.inference import network_input_size, predict
 from gp2.models.io import describe_mismatch, load_model, save_model, unwrap_model
 from gp2.models.lrn import CRPBlock, DepthModel, LRNDecoder
 from gp2.models.zoo import build_model, model_names
@@ -23,7 +23,7 @@ __all__ = [
     "describe_mismatch",
     "load_model",
     "model_names",
-    "network_size",
+    "network_input_size",
     "predict",
     "save_model",
     "unwrap_model",

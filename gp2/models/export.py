@@ -13,17 +13,14 @@ import torch
 from torch import nn
 
 from gp2.fileio import atomic_path
-
-DYNAMIC_AXES = {
-    "image": {0: "batch", 2: "height", 3: "width"},
-    "log_depth": {0: "batch", 2: "height", 3: "width"},
-}
+from gp2.models.lrn import input_multiple
 
 
 def export_onnx(model: nn.Module, path: str | os.PathLike, opset: int = 17) -> Path:
     """Write ``model`` (eval mode, NCHW) to ``path`` as ONNX, atomically: input ``image``
-    float32 ``[B,3,H,W]`` RGB in [0,1] (H, W multiples of 32), output ``log_depth``
-    ``[B,1,H,W]``, with dynamic B, H, W.
+    float32 ``[B,3,H,W]`` RGB in [0,1] (H, W multiples of the model's ``input_multiple``),
+    output ``log_depth`` ``[B,1,H,W]``, with dynamic B, H, W; a ViT encoder exports at its one
+    traceable size (its ``export_size``), with a dynamic batch only.
 
     The TorchScript exporter records TF-"same" padding amounts as constants; they are the same
     for every input whose sides are multiples of 32, which the model requires anyway.
@@ -32,12 +29,16 @@ def export_onnx(model: nn.Module, path: str | os.PathLike, opset: int = 17) -> P
     if hasattr(model, "channels_last"):
         model.channels_last = False  # layout hints mean nothing to ONNX
     path = Path(path)
-    example = torch.rand(1, 3, 64, 96)
+    fixed = getattr(getattr(model, "backbone", None), "export_size", None)
+    multiple = input_multiple(model)
+    example = torch.rand(1, 3, *(fixed or (2 * multiple, 3 * multiple)))
+    axes = {0: "batch"} if fixed else {0: "batch", 2: "height", 3: "width"}
     with atomic_path(path) as tmp, warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer warnings about size-derived Python ints
         torch.onnx.export(
             model, (example,), str(tmp), dynamo=False, opset_version=opset,
-            input_names=["image"], output_names=["log_depth"], dynamic_axes=DYNAMIC_AXES,
+            input_names=["image"], output_names=["log_depth"],
+            dynamic_axes={"image": axes, "log_depth": axes},
         )  # fmt: skip
     return path
 

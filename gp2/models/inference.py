@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gp2.geometry import log_depth_to_depth, unproject
+from gp2.models.lrn import input_multiple
 
 # The largest network input (h * w) run without being asked: 2 Mpx (1024 x 2048, 384 x 5461).
 # B5-LRN in inference needs ~1 kB per input pixel on top of its 0.8 GB of weights (peak RSS on
@@ -62,17 +63,13 @@ def network_input_size(
     return h, w
 
 
-# The name this function had before the evaluator's copy was folded into it.
-network_size = network_input_size
-
-
 def predict(
     model: nn.Module,
     image_rgb: np.ndarray | Tensor,
     intrinsics: np.ndarray | Tensor | None = None,
     *,
     short_side: int = 384,
-    multiple: int = 32,
+    multiple: int | None = None,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
     too_large: Literal["refuse", "downscale"] = "refuse",
 ) -> dict[str, Tensor]:
@@ -83,7 +80,9 @@ def predict(
         image_rgb: RGB, uint8 in [0,255] or float in [0,1]; numpy ``[H,W,3]`` or a tensor
             ``[3,H,W]`` / ``[B,3,H,W]``.
         intrinsics: ``[3,3]`` (or ``[B,3,3]``) in pixels of *this* image; adds ``points``.
-        short_side, multiple: the network resolution (see :func:`network_input_size`).
+        short_side, multiple: the network resolution (see :func:`network_input_size`);
+            ``multiple`` defaults to the model's input stride (``input_multiple``: 32, or a
+            ViT's patch size).
         max_pixels: cap on the network input's pixels (``None``: none); above it the image is
             refused (``too_large="refuse"``, a ``ValueError``) or ``"downscale"``: run at the
             largest ``short_side`` that fits, with a warning.
@@ -98,6 +97,7 @@ def predict(
     image, batched = _as_batch(image_rgb)
     device = next(model.parameters()).device
     height, width = image.shape[-2:]
+    multiple = input_multiple(model) if multiple is None else multiple
     size = network_input_size(height, width, short_side, multiple)
     if too_large == "downscale" and max_pixels is not None and size[0] * size[1] > max_pixels:
         fitting = math.sqrt(max_pixels / (size[0] * size[1])) * short_side

@@ -109,6 +109,14 @@ class ViTBlocks(nn.Module):
         self.channels = [trunk.embed_dim] * VIT_LEVELS
         self.reductions = [height] * VIT_LEVELS
 
+    @property
+    def export_size(self) -> tuple[int, int]:
+        """The one input ``(H, W)`` an ONNX export can trace: the position embedding's own
+        grid (for any other size timm resamples it with an antialiased bicubic that the
+        exporter has no op for)."""
+        rows, cols = self.trunk.patch_embed.grid_size
+        return rows * self.patch_size, cols * self.patch_size
+
     def forward(self, image: Tensor) -> list[Tensor]:
         return self.trunk.forward_intermediates(
             image, indices=self.indices, norm=True, intermediates_only=True
