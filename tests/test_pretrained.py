@@ -25,6 +25,7 @@ from gp2.errors import ConfigError
 from gp2.models import build_model
 from gp2.models.pretrained import CHOICES, IMAGENET_WEIGHTS, imagenet_weights
 from gp2.models.zoo import OFFICIAL_ENCODERS
+from tests.fixtures.weights import put_in_hub_cache
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_RECIPES = [
@@ -66,18 +67,6 @@ def hub_cache(tmp_path, monkeypatch):
 def lite0_weights(seed: int = 1) -> dict[str, torch.Tensor]:
     torch.manual_seed(seed)
     return timm.create_model("tf_efficientnet_lite0").state_dict()
-
-
-def put_in_hub_cache(cache: Path, name_tag: str, state: dict[str, torch.Tensor]) -> Path:
-    """Write ``state`` where the hub client keeps ``timm/<name_tag>``'s model.safetensors."""
-    commit = "0" * 40
-    repo = cache / f"models--timm--{name_tag}"
-    (repo / "refs").mkdir(parents=True)
-    (repo / "refs" / "main").write_text(commit)
-    path = repo / "snapshots" / commit / "model.safetensors"
-    path.parent.mkdir(parents=True)
-    safetensors.torch.save_file({k: v.contiguous() for k, v in state.items()}, str(path))
-    return path
 
 
 def assert_backbone_holds(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> None:

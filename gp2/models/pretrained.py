@@ -26,7 +26,6 @@ retries), with the fix on one line. The loaded file's sha256 is the model's ``pr
 from __future__ import annotations
 
 import difflib
-import hashlib
 import os
 import pickle
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from timm.models._hub import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME, hf_split
 from torch import nn
 
 from gp2.errors import ConfigError
+from gp2.provenance import sha256_file
 
 KEY = "model.pretrained"
 NONE = "none"
@@ -193,15 +193,6 @@ def fetch_timm_weights(name_tag: str, asked: str | None = None) -> Path:
         return Path(huggingface_hub.hf_hub_download(repo_id, filename, revision=revision))
     except Exception as err:  # the network went away mid-download, a full disk, ...
         raise _offline_error(name_tag, asked, _reason(err)) from None
-
-
-def sha256_file(path: str | os.PathLike, chunk_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of the file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as file:
-        while chunk := file.read(chunk_bytes):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def imagenet_weights(timm_name: str) -> str:
