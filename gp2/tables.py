@@ -20,6 +20,11 @@ TABLES: Registry[Callable[[Path], str]] = Registry("doc table")
 """name -> ``render(results_dir) -> markdown``."""
 
 
+def doc_files(root: Path) -> list[Path]:
+    """The documents whose tables are generated: ``README.md`` and every ``docs/*.md``."""
+    return [Path(root) / "README.md", *sorted((Path(root) / "docs").glob("*.md"))]
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     """A GitHub markdown table of text cells, ending in a newline."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

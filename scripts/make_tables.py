@@ -12,9 +12,9 @@ from pathlib import Path
 
 from gp2.experiments.doc_tables import fill_tables
 from gp2.fileio import write_text_atomic
+from gp2.tables import doc_files
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true", help="compare instead of writing")
     args = parser.parse_args(argv)
     stale = []
-    for doc in DOCS:
+    for doc in doc_files(ROOT):
         text = doc.read_text(encoding="utf-8")
         fresh = fill_tables(text, ROOT / "docs" / "results")
         if fresh != text:

@@ -9,10 +9,10 @@ import pytest
 
 from gp2.evaluation import report
 from gp2.experiments.doc_tables import BLOCK, fill_tables
-from gp2.tables import TABLES, fmt_loadavg, fmt_stats, load_results, markdown_table
+from gp2.tables import TABLES, doc_files, fmt_loadavg, fmt_stats, load_results, markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
+DOCS = doc_files(ROOT)
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
