@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from gp2.data.base import to_sample, zero_invalid
-from gp2.data.transforms import _resize_image, _resize_nearest, build_train_transform, collate
+from gp2.data.collate import collate
+from gp2.data.transforms import _resize_image, _resize_nearest, build_train_transform
 
 
 def awkward_values(shape: tuple[int, int], seed: int = 0) -> np.ndarray:

@@ -224,7 +224,7 @@ def test_leres_pcm_preset_contract_and_round_trip(tmp_path):
 
 def test_training_pair_from_synthetic_scenes_with_known_intrinsics():
     from gp2.data import build_dataset
-    from gp2.data.transforms import collate
+    from gp2.data.collate import collate
 
     dataset = build_dataset(
         "synthetic", root=None, split="train", num=4, size=(32, 48), seed=0, supervision="metric"

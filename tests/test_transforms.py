@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from gp2.data.collate import collate
 from gp2.data.transforms import (
     ColorJitter,
     Compose,
@@ -15,9 +16,7 @@ from gp2.data.transforms import (
     Pad,
     RandomScaleCrop,
     Resize,
-    build_eval_transform,
     build_train_transform,
-    collate,
     crop_sample,
     hflip_sample,
     pad_sample,
@@ -249,13 +248,6 @@ def test_train_transform_is_reproducible_and_fixed_size():
     assert a["image"].shape == (3, 64, 80) and a["target"].shape == a["mask"].shape == (1, 64, 80)
     assert a["image"].dtype == torch.float32 and a["mask"].dtype == torch.bool
     assert torch.equal(source["target"], plane_sample(50, 200, 1, 0.1)["target"])  # input intact
-
-
-def test_eval_transform_is_deterministic_centre_crop():
-    source = plane_sample(seed=2)
-    out = build_eval_transform(resize_shorter=48, crop_size=(48, 48))(source, None)
-    assert out["image"].shape == (3, 48, 48)
-    assert out["intrinsics"][0, 0] == pytest.approx(60.0 * 64 / 128)
 
 
 def test_transform_rejects_samples_off_the_contract():
@@ -525,7 +517,6 @@ def test_reduced_decoding_only_where_the_resize_shrinks_enough(tmp_path):
     assert factor(jpeg, resize_shorter=20, scale_jitter=(1.0, 2.25)) == 4  # keeps 45 <= 48
     assert factor(jpeg, resize_shorter=20, reduced_decode=False) == 1
     assert factor(png, resize_shorter=20) == 1
-    assert build_eval_transform(resize_shorter=20).decode_hint is None
     hint = build_train_transform(crop_size=(16, 16), resize_shorter=20).decode_hint
     assert plan_reduction(jpeg) is None  # no hint open
     with decode_hint(hint):

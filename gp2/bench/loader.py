@@ -34,6 +34,7 @@ from tqdm import tqdm
 from gp2.bench.loader_files import SHAPES, WRITERS, Textures
 from gp2.bench.machine import header, loadavg, read_machine
 from gp2.data.batch_pool import BatchPool, acting_as_worker
+from gp2.data.collate import collate
 from gp2.data.io import (
     REDUCED_COLOR_FLAGS,
     Reduction,
@@ -43,7 +44,7 @@ from gp2.data.io import (
     write_image_rgb,
 )
 from gp2.data.loader import build_train_loader
-from gp2.data.transforms import build_train_transform, check_sample, collate
+from gp2.data.transforms import build_train_transform, check_sample
 from gp2.tables import TABLES, fmt, load_results, markdown_table
 
 SCRIPT = "benchmark_data.py"

@@ -20,8 +20,8 @@ import torch
 
 from gp2.data.base import Transform
 from gp2.data.batch_pool import BatchPool
+from gp2.data.collate import collate
 from gp2.data.mixture import Draw, MixtureDataset, MixtureSampler
-from gp2.data.transforms import collate
 from gp2.structures import Batch
 
 
