@@ -55,6 +55,11 @@ class Alignment(_Named):
     SCALE_SHIFT = "scale_shift"
 
 
+# The alignments' names in result files written before they were named by what is fitted.
+LEGACY_ALIGNMENTS = {"uts": Alignment.SCALE.value, "utss": Alignment.SCALE_SHIFT.value,
+                     "affine": Alignment.SCALE_SHIFT.value}  # fmt: skip
+
+
 class PredictionSpace(_Named):
     """The space a prediction map is expressed in; conversions live in ``gp2.geometry``."""
 

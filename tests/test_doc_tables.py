@@ -54,7 +54,19 @@ def test_helpers_format_and_refuse_missing_files(tmp_path):
 
 
 def test_the_evaluation_results_table_is_written_by_the_one_markdown_table():
-    results = {"gp2": {"nyu": {"uts": {"delta1_err": 0.1}}}, "other": {}}
-    table = report.results_table(results, alignment="uts")
+    results = {"gp2": {"nyu": {"scale": {"delta1_err": 0.1}}}, "other": {}}
+    table = report.results_table(results, alignment="scale")
     assert table == markdown_table(["method", "nyu δ>1.25", "rank"],
                                    [["gp2", "0.100", "1.00"], ["other", "–", "–"]])  # fmt: skip
+
+
+def test_a_summary_with_the_old_alignment_names_reads_as_the_new_one_with_one_warning(tmp_path):
+    result = {"delta1_err": 0.25}
+    new = {"nyu": {"scale": result, "scale_shift": result, "default_alignment": "scale"}}
+    old = {"nyu": {"uts": result, "utss": result, "default_alignment": "uts"}}
+    (tmp_path / "new.json").write_text(json.dumps({"datasets": new}))
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.warns(UserWarning, match="old.json: an older summary") as caught:
+        assert report.read_summary(tmp_path / "old.json") == new
+    assert len(caught) == 1
+    assert report.read_summary(tmp_path / "new.json") == new

@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import numpy as np
 from gp2 import tables
 from gp2.evaluation.protocols import PROTOCOLS
 from gp2.fileio import write_bytes_atomic, write_text_atomic
-from gp2.structures import Alignment
+from gp2.structures import LEGACY_ALIGNMENTS, Alignment
 
 # The paper's Table 1 columns, in its order (DIW where the official README puts it, between
 # Sintel and ETH3D); other benchmarks follow, by name.
@@ -69,14 +70,29 @@ def read_summary(path: str | Path) -> dict[str, Any]:
             f"{path} is not a summary.json of scripts/eval.py (no dataset result in it); give "
             f"an OUT folder of scripts/eval.py or its summary.json"
         )
-    return datasets
+    return {name: _renamed_alignments(result, path) for name, result in datasets.items()}
+
+
+def _renamed_alignments(result: Any, path: Path) -> Any:
+    """A result written with the alignments' old names (``uts``, ``utss``) under the current
+    ones, with one warning naming the file."""
+    if not isinstance(result, dict) or not set(result) & set(LEGACY_ALIGNMENTS):
+        return result
+    warnings.warn(
+        f"{path}: an older summary (alignments named uts/utss); read as scale/scale_shift",
+        stacklevel=3,
+    )
+    renamed = {LEGACY_ALIGNMENTS.get(key, key): value for key, value in result.items()}
+    if renamed.get("default_alignment") in LEGACY_ALIGNMENTS:
+        renamed["default_alignment"] = LEGACY_ALIGNMENTS[renamed["default_alignment"]]
+    return renamed
 
 
 def headline_value(result: Mapping[str, Any], dataset: str, alignment: str) -> float | None:
     """The protocol's headline metric of one dataset's result under ``alignment``
     (``"default"``: the alignment the model's output space picks)."""
     if alignment == "default":
-        alignment = result.get("default_alignment", "uts")
+        alignment = result.get("default_alignment", Alignment.SCALE.value)
     headline = result.get("headline") or PROTOCOLS.get(dataset).headline
     return result.get(alignment, {}).get(headline)
 
