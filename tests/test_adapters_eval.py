@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import struct
 from pathlib import Path
 
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from gp2.data import build_dataset, manifest
+from gp2.data import build_dataset, manifest, manifest_cli
 from gp2.data.io import write_image_rgb
 from gp2.data.manifest import manifest_write_path, write_manifest
 from gp2.errors import SampleReadError
@@ -189,13 +188,8 @@ def test_stanford_test_split_is_area_5_and_depth_must_be_16_bit(tmp_path):
 
 
 def test_make_manifest_script_writes_the_same_rows(tmp_path):
-    spec = importlib.util.spec_from_file_location(
-        "make_manifest", REPO / "scripts/make_manifest.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
     truth = write_fixture("tum", tmp_path / "tum")
-    path = module.make_manifest("tum", truth["root"], "test", tmp_path / "manifests")
+    path = manifest_cli.make_manifest("tum", truth["root"], "test", tmp_path / "manifests")
     dataset = build_dataset("tum", truth["root"], "test", manifest=path)
     assert [dataset.sample_id(row) for row in dataset.rows] == truth["ids"]
 

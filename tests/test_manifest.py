@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
-from gp2.data import build_dataset, manifest
+from gp2.data import build_dataset, manifest, manifest_cli
 from gp2.data.manifest import (
     cached_manifest_dir,
     manifest_write_path,
@@ -25,12 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _make_manifest_module():
-    spec = importlib.util.spec_from_file_location(
-        "make_manifest", REPO / "scripts/make_manifest.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return manifest_cli
 
 
 @pytest.fixture(autouse=True)

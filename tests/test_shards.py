@@ -4,11 +4,9 @@ prepare_stereo_movies.py) sharded, on worker pools, killed and rerun."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import multiprocessing
 import os
-import runpy
 import signal
 import subprocess
 import sys
@@ -22,15 +20,13 @@ import numpy as np
 import pytest
 
 from gp2.cli import run
-from gp2.data import movies, shards
+from gp2.data import manifest_cli, movies, movies_cli, shards
 from gp2.data.adapters import holopix50k
 from gp2.data.manifest import write_manifest
 from gp2.data.shards import ItemResult, ProgressLog, Shard, ShardJob, merge_shards, run_shard
 from tests.fixtures import train_datasets as fx
 
 REPO = Path(__file__).resolve().parents[1]
-MAKE_MANIFEST = REPO / "scripts" / "make_manifest.py"
-PREPARE_MOVIES = REPO / "scripts" / "prepare_stereo_movies.py"
 MOVIE_OPTIONS = [
     "--every-s",
     "1",
@@ -41,13 +37,6 @@ MOVIE_OPTIONS = [
     "--min-disparity",
     "-8",
 ]
-
-
-def _module(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _job(folder: Path, num: int = 5) -> ShardJob:
@@ -223,7 +212,7 @@ def _holopix(tmp_path: Path, num: int = 6) -> Path:
 
 def _manifest(root: Path, out: Path, cache: Path, monkeypatch, **options) -> Path:
     monkeypatch.setenv("GP2_CACHE_DIR", str(cache))  # every run matches from scratch
-    return _module(MAKE_MANIFEST).make_manifest("holopix50k", root, "train", out, **options)
+    return manifest_cli.make_manifest("holopix50k", root, "train", out, **options)
 
 
 def test_holopix_shards_merged_and_two_workers_give_the_one_run_manifest_byte_for_byte(
@@ -258,7 +247,7 @@ def test_holopix_shards_merged_and_two_workers_give_the_one_run_manifest_byte_fo
 def test_bad_shard_use_is_a_one_line_error_naming_the_fix(tmp_path, monkeypatch, capsys):
     root = _holopix(tmp_path, num=2)
     monkeypatch.setenv("GP2_CACHE_DIR", str(tmp_path / "cache"))
-    main = _module(MAKE_MANIFEST).main
+    main = manifest_cli.main
     base = ["holopix50k", "--root", str(root), "--out-dir", str(tmp_path / "m")]
 
     def one_line_error(extra: list[str], code: int) -> str:
@@ -280,9 +269,9 @@ def test_bad_shard_use_is_a_one_line_error_naming_the_fix(tmp_path, monkeypatch,
 
 
 DRIVER = """
-import os, runpy, signal, sys
-from gp2.data import shards
-kill_after, script = int(sys.argv[1]), sys.argv[2]
+import os, signal, sys
+from gp2.data import manifest_cli, shards
+kill_after = int(sys.argv[1])
 append, calls = shards.ProgressLog.append, []
 def append_then_kill(self, position, result):
     append(self, position, result)
@@ -290,8 +279,7 @@ def append_then_kill(self, position, result):
     if len(calls) == kill_after:  # as a scheduler kills a job: every process, no cleanup
         os.killpg(os.getpgrp(), signal.SIGKILL)
 shards.ProgressLog.append = append_then_kill
-sys.argv = [script, *sys.argv[3:]]
-runpy.run_path(script, run_name="__main__")
+manifest_cli.main(sys.argv[2:])  # the command line, with the scheduler's kill planted
 """
 
 
@@ -300,7 +288,7 @@ def test_a_sharded_job_killed_with_sigkill_loses_at_most_one_item_per_worker(tmp
     out = tmp_path / "sharded"
     env = {**os.environ, "PYTHONPATH": str(REPO), "GP2_CACHE_DIR": str(cache)}
     args = ["holopix50k", "--root", str(root), "--out-dir", str(out), "--shard", "1/2"]
-    command = [sys.executable, "-c", DRIVER, "2", str(MAKE_MANIFEST), *args, "--workers", "2"]
+    command = [sys.executable, "-c", DRIVER, "2", *args, "--workers", "2"]
     killed = subprocess.run(command, env=env, start_new_session=True, capture_output=True)
     assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-2000:]
     record = out / "holopix50k" / "train.shards" / "shard-00001-of-00002.jsonl"
@@ -318,7 +306,7 @@ def test_a_sharded_job_killed_with_sigkill_loses_at_most_one_item_per_worker(tmp
         return scan_item(cls, r, s, item)
 
     monkeypatch.setattr(holopix50k.Holopix50k, "scan_item", classmethod(counted))
-    make_manifest = _module(MAKE_MANIFEST).make_manifest
+    make_manifest = manifest_cli.make_manifest
     make_manifest("holopix50k", root, "train", out, shard=Shard(1, 2))  # the rerun
     assert redone == [item for item in block if item not in recorded]
     make_manifest("holopix50k", root, "train", out, shard=Shard(0, 2))
@@ -345,8 +333,7 @@ def _write_sbs_video(path: Path, height: int = 64, width: int = 128) -> None:
 
 
 def _prepare(videos: list[Path], out: Path, *extra: str) -> int:
-    main = runpy.run_path(str(PREPARE_MOVIES))["main"]
-    return main([*map(str, videos), "--out", str(out), *MOVIE_OPTIONS, *extra])
+    return movies_cli.main([*map(str, videos), "--out", str(out), *MOVIE_OPTIONS, *extra])
 
 
 def _dataset_files(out: Path) -> dict[str, bytes]:
@@ -393,7 +380,7 @@ def test_a_movie_job_interrupted_mid_item_resumes_to_the_same_dataset(tmp_path, 
             raise KeyboardInterrupt  # Ctrl-C in the middle of frame 3, the first time
         return prepare_frame(task)
 
-    monkeypatch.setattr(movies, "prepare_frame", dies_at_frame_3)
+    monkeypatch.setattr(movies_cli, "prepare_frame", dies_at_frame_3)
     with pytest.raises(KeyboardInterrupt):
         _prepare([video], tmp_path / "resumed")
     seen.clear()

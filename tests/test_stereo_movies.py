@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import json
-import runpy
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from gp2.data import build_dataset
-from gp2.data.stereo import bad_pixel_rate
+from gp2.data import build_dataset, movies_cli
+from gp2.data.movies import open_video
+from gp2.data.stereo import bad_pixel_rate, split_views
 from gp2.data.synthetic import render_stereo
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "prepare_stereo_movies.py"
@@ -20,7 +20,7 @@ SCENE_OF_SECOND = {0: 0, 1: 0, 2: 1, 4: 2, 6: 3, 7: 4, 8: 9, 9: 9}  # scenes tha
 
 
 def _script():
-    return runpy.run_path(str(SCRIPT))
+    return {"main": movies_cli.main, "open_video": open_video, "split_views": split_views}
 
 
 def _pair(seed: int):
@@ -86,7 +86,8 @@ def test_unreadable_video_is_an_error_naming_the_file(tmp_path, capsys):
     bad = tmp_path / "broken.avi"
     bad.write_bytes(b"not a video at all" * 100)
     assert _script()["main"]([str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "broken.avi" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "broken.avi" in err
     with pytest.raises(OSError, match="missing.avi"):
         _script()["open_video"](tmp_path / "missing.avi")
 
