@@ -194,9 +194,11 @@ def test_sigterm_to_the_parallel_demo_stops_every_run_and_leaves_no_process(tmp_
     process = subprocess.Popen(
         command, cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
-    steps = [run_dir / "step_00000003.pt", run_dir / "utss_only" / "step_00000003.pt"]
+    folders = [run_dir, run_dir / "utss_only"]
     try:
-        assert wait_for(lambda: all(p.exists() for p in steps), 180), "the runs did not start"
+        # keep_last=1 deletes each step file at the next save: any one shows the run has saved.
+        started = lambda: all(any(f.glob("step_*.pt")) for f in folders)  # noqa: E731
+        assert wait_for(started, 180), "the runs did not start"
         below = descendants(process.pid)
         assert len(below) >= 2
         process.send_signal(signal.SIGTERM)  # the parent only, as `kill PID` does

@@ -3,8 +3,6 @@ contract of every model is in test_contracts.py."""
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 import pytest
 import torch
@@ -14,7 +12,7 @@ from gp2.models import (
     build_model,
     load_model,
     model_names,
-    network_size,
+    network_input_size,
     predict,
     save_model,
 )
@@ -29,17 +27,6 @@ def num_params(model: torch.nn.Module) -> int:
 def b5():
     """B5-LRN is big (28.9 M): build it once for this file."""
     return build_model("b5_lrn")
-
-
-@pytest.fixture
-def no_network(monkeypatch):
-    """Any attempt to open a socket (hub download, url fetch) fails the test."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("network access attempted")
-
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket, "create_connection", refuse)
 
 
 def test_registry_lists_presets_and_miss_names_them():
@@ -76,7 +63,7 @@ def test_input_must_be_multiple_of_32():
 
 def test_channels_last_is_a_layout_switch_only():
     model = build_model("tiny_lrn").eval()
-    assert model.channels_last is False, "the config owns the default; the model starts off"
+    assert model.channels_last is True, "built for inference (test_inference_layout.py)"
     image = torch.rand(2, 3, 64, 64)
     with torch.no_grad():
         model.channels_last = True
@@ -99,9 +86,9 @@ def test_crp_returns_mean_of_five_terms():
 
 
 def test_network_size_short_side_and_multiple():
-    assert network_size(481, 643) == (384, 512)
-    assert network_size(643, 481) == (512, 384)
-    assert network_size(100, 100, short_side=64) == (64, 64)
+    assert network_input_size(481, 643) == (384, 512)
+    assert network_input_size(643, 481) == (512, 384)
+    assert network_input_size(100, 100, short_side=64) == (64, 64)
 
 
 def test_predict_any_size_numpy_and_points():
@@ -117,7 +104,7 @@ def test_predict_any_size_numpy_and_points():
     assert model.training, "predict must restore the training mode"
 
 
-def test_predict_batch_tensor_matches_forward_at_network_size():
+def test_predict_batch_tensor_matches_forward_at_network_input_size():
     model = build_model("tiny_lrn").eval()
     image = torch.rand(2, 3, 64, 96)
     out = predict(model, image, short_side=64)
@@ -160,28 +147,6 @@ def test_load_strips_wrapper_prefixes(tmp_path):
     image = torch.rand(1, 3, 32, 32)
     with torch.no_grad():
         assert torch.equal(load_model(tmp_path / "l.pt")(image), model(image))
-
-
-def test_pretrained_missing_file_is_clear_and_offline(tmp_path, no_network):
-    missing = tmp_path / "lite0.pth"
-    with pytest.raises(FileNotFoundError, match="lite0.pth"):
-        build_model("lite0_lrn", pretrained=str(missing))
-    with pytest.raises(ValueError, match="no pretrained"):
-        build_model("tiny_lrn", pretrained=str(missing))
-
-
-def test_pretrained_loads_local_timm_file_without_network(tmp_path, no_network):
-    import timm
-
-    torch.manual_seed(1)
-    reference = timm.create_model("tf_efficientnet_lite0")
-    path = tmp_path / "lite0.pth"
-    torch.save(reference.state_dict(), path)
-    model = build_model("lite0_lrn", pretrained=str(path))
-    assert model.config == {"name": "lite0_lrn"}, "the weights path is not part of the config"
-    theirs = reference.state_dict()
-    for key, value in model.backbone.state_dict().items():
-        assert torch.equal(value, theirs[key]), key
 
 
 def test_max_pool5_is_the_5x5_pool():

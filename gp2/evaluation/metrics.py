@@ -10,23 +10,23 @@ with ``max(d/d*, d*/d) > 1.25`` (an error rate, lower is better), as the officia
 Datasets are summarised by :func:`mean_over_images`: the mean of the per-image values over the
 images with more than ``MIN_VALID_PIXELS`` valid pixels.
 
-:func:`disparity_shift_error` takes disparities instead (it measures the prediction before any
-alignment), so it is not in the ``METRICS`` registry of depth metrics.
+:func:`scale_fit_errors` and :func:`shift_cost` take disparities instead (they measure the
+prediction before any alignment), so they are not in the ``METRICS`` registry of depth metrics;
+datasets summarise the shift cost by its median over images.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from gp2.geometry import (
-    align_scale_shift_lstsq,
     check_map_and_mask,
     masked_mean,
-    masked_median,
     num_valid,
 )
 from gp2.registry import METRICS
@@ -112,77 +112,41 @@ def _delta(threshold: float):
     return formula
 
 
-_FORMULAS = {
-    "rel": _rel,
-    "sq_rel": _sq_rel,
-    "rmse": _rmse,
-    "rmse_log": _rmse_log,
-    "log10": _log10,
-    "silog": _silog,
-    "delta1_err": _delta(1.25),
-    "delta2_err": _delta(1.25**2),
-    "delta3_err": _delta(1.25**3),
+# name -> (the formula over the shared terms, the docstring of the registered metric).
+_FORMULAS: dict[str, tuple[Callable[[DepthTerms], Tensor], str]] = {
+    "rel": (_rel, "AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."),
+    "sq_rel": (_sq_rel, "SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."),
+    "rmse": (_rmse, "RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."),
+    "rmse_log": (
+        _rmse_log,
+        "RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``.",
+    ),
+    "log10": (_log10, "Mean ``|log10 d - log10 d*|`` per image, ``[B]``."),
+    "silog": (
+        _silog,
+        "Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` "
+        "the natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``.",
+    ),
+    "delta1_err": (
+        _delta(1.25),
+        "delta < 1.25 as an error rate: share of pixels with ratio > 1.25 per image, ``[B]``.",
+    ),
+    "delta2_err": (_delta(1.25**2), "Share of pixels with ratio > 1.25^2 per image, ``[B]``."),
+    "delta3_err": (_delta(1.25**3), "Share of pixels with ratio > 1.25^3 per image, ``[B]``."),
 }
 
 
-@METRICS.register("rel")
-def abs_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """AbsRel: mean ``|d - d*| / d*`` per image, ``[B]``."""
-    return _rel(depth_terms(depth_pred, depth_gt, mask))
+def _registered_metric(name: str, formula: Callable[[DepthTerms], Tensor], doc: str):
+    def metric(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
+        return formula(depth_terms(depth_pred, depth_gt, mask))
+
+    metric.__name__ = metric.__qualname__ = name
+    metric.__doc__ = doc
+    return metric
 
 
-@METRICS.register("sq_rel")
-def sq_rel(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """SqRel: mean ``(d - d*)^2 / d*`` per image, ``[B]`` (unit of depth)."""
-    return _sq_rel(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("rmse")
-def rmse(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """RMSE: ``sqrt(mean (d - d*)^2)`` per image, ``[B]`` (unit of depth)."""
-    return _rmse(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("rmse_log")
-def rmse_log(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """RMSE of natural-log depth: ``sqrt(mean (log d - log d*)^2)`` per image, ``[B]``."""
-    return _rmse_log(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("log10")
-def log10(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Mean ``|log10 d - log10 d*|`` per image, ``[B]``."""
-    return _log10(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("silog")
-def silog(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Scale-invariant log error (Eigen, lambda 1): ``sqrt(mean e^2 - (mean e)^2)``, ``e`` the
-    natural-log ratio; per image, ``[B]``. Zero for any ``d = s * d*``."""
-    return _silog(depth_terms(depth_pred, depth_gt, mask))
-
-
-def delta_error(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, threshold: float) -> Tensor:
-    """Share of valid pixels with ``max(d/d*, d*/d) > threshold`` per image, ``[B]``."""
-    return _delta(threshold)(depth_terms(depth_pred, depth_gt, mask))
-
-
-@METRICS.register("delta1_err")
-def delta1_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """delta < 1.25 reported as an error rate: share of pixels with ratio > 1.25, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25)
-
-
-@METRICS.register("delta2_err")
-def delta2_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Share of valid pixels with ratio > 1.25^2, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25**2)
-
-
-@METRICS.register("delta3_err")
-def delta3_err(depth_pred: Tensor, depth_gt: Tensor, mask: Tensor) -> Tensor:
-    """Share of valid pixels with ratio > 1.25^3, ``[B]``."""
-    return delta_error(depth_pred, depth_gt, mask, 1.25**3)
+for _name, (_formula, _doc) in _FORMULAS.items():
+    METRICS.register(_name)(_registered_metric(_name, _formula, _doc))
 
 
 def _point_distance(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -215,29 +179,6 @@ def point_rel(points_pred: Tensor, points_gt: Tensor, mask: Tensor) -> Tensor:
     return masked_mean(distance / torch.where(valid, norm_gt, 1.0), valid)
 
 
-def disparity_shift_error(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
-    """How far the prediction is from geometry-preserving: its disparity shift, relative, ``[B]``.
-
-    Per image, over ``mask`` (and finite values), the least-squares fit
-    ``D_pred ~ s * D* + t`` of the predicted disparity to the true one gives
-
-        ``err = |t| / (|s| * median(D*))``.
-
-    A prediction ``D_pred = k * (D* + c)`` gets ``s = k``, ``t = k * c``, so ``err =
-    |c| / median(D*)``: 0 for a geometry-preserving prediction (disparity proportional to the
-    truth), independent of the prediction's scale ``k``, linear in the shift ``c``. NaN where the
-    fit is degenerate (``s = 0``: a constant true disparity or fewer than two pixels). Computed
-    in float64; both maps ``[B,1,H,W]``, ``mask`` bool of that shape.
-    """
-    check_map_and_mask(disparity_pred, mask, "disparity_pred")
-    check_map_and_mask(disparity_gt, mask, "disparity_gt")
-    valid = mask & disparity_pred.isfinite() & disparity_gt.isfinite()
-    pred, gt = disparity_pred.double(), disparity_gt.double()
-    scale, shift = align_scale_shift_lstsq(gt, pred, valid)
-    relative = shift.abs() / (scale.abs() * masked_median(gt, valid))
-    return torch.where(scale != 0, relative, torch.full_like(relative, math.nan))
-
-
 def depth_metrics(
     depth_pred: Tensor, depth_gt: Tensor, mask: Tensor, names: tuple[str, ...] = DEPTH_METRICS
 ) -> dict[str, Tensor]:
@@ -245,16 +186,11 @@ def depth_metrics(
     :func:`depth_terms`; any other name is looked up in ``METRICS``."""
     terms = depth_terms(depth_pred, depth_gt, mask)
     return {
-        name: _FORMULAS[name](terms)
+        name: _FORMULAS[name][0](terms)
         if name in _FORMULAS
         else METRICS.get(name)(depth_pred, depth_gt, mask)
         for name in names
     }
-
-
-def counts_toward_mean(mask: Tensor) -> Tensor:
-    """Per image ``[B]`` bool: does the image have enough valid pixels to be averaged?"""
-    return num_valid(mask) > MIN_VALID_PIXELS
 
 
 def mean_over_images(values: list[float], num_valid_pixels: list[int]) -> float | None:
@@ -289,3 +225,59 @@ def whdr(errors: list[float]) -> float | None:
     """The weighted human disagreement rate of DIW (one pair per image, unit weights): the mean
     of the per-pair errors over every pair, ``None`` over none."""
     return sum(errors) / len(errors) if errors else None
+
+
+def scale_fit_errors(
+    disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``(E_s, E_st)`` per image, ``[B]`` each: the relative disparity error left after the best
+    scale, and after the best scale and shift (docs/design.md §6, "shift cost").
+
+        ``E_s  = min_s    RMS(s * D / D* - 1)``
+        ``E_st = min_s,t  RMS((s * D + t) / D* - 1)``
+
+    over ``mask`` (finite, ``D* > 0``), in closed form (two small least-squares problems in
+    float64, solved through their residuals so that a perfect fit gives 0 to rounding). Both are
+    invariant to the scale of either map. ``E_st <= E_s`` always; where a shift cannot be told
+    from a scale (a constant ``D*``), ``E_st = E_s``. NaN with fewer than 3 valid pixels.
+    """
+    check_map_and_mask(disparity_pred, mask, "disparity_pred")
+    check_map_and_mask(disparity_gt, mask, "disparity_gt")
+    pred, gt = disparity_pred.double().flatten(1), disparity_gt.double().flatten(1)
+    valid = mask.flatten(1) & pred.isfinite() & gt.isfinite() & (gt > 0)
+    count = valid.sum(1).double()
+    ratio = torch.where(valid, pred / torch.where(valid, gt, 1.0), 0.0)
+    inverse = torch.where(valid, 1.0 / torch.where(valid, gt, 1.0), 0.0)
+    # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
+    ratio = ratio / _rms(ratio, count)[:, None]
+    inverse = inverse / _rms(inverse, count)[:, None]
+    a_rr, a_ru, a_uu = (ratio * ratio).sum(1), (ratio * inverse).sum(1), (inverse * inverse).sum(1)
+    b_r, b_u = ratio.sum(1), inverse.sum(1)
+    scale = b_r / a_rr.clamp_min(1e-300)
+    e_s = _rms(torch.where(valid, scale[:, None] * ratio - 1.0, 0.0), count)
+    det = a_rr * a_uu - a_ru**2
+    identifiable = det > 1e-9 * a_rr * a_uu  # else the shift column is the scale column
+    safe = torch.where(identifiable, det, 1.0)
+    s = (a_uu * b_r - a_ru * b_u) / safe
+    t = (a_rr * b_u - a_ru * b_r) / safe
+    residual = s[:, None] * ratio + t[:, None] * inverse - 1.0
+    e_st = torch.where(identifiable, _rms(torch.where(valid, residual, 0.0), count), e_s)
+    e_st = torch.minimum(e_st, e_s)  # the two-parameter fit is never worse, to rounding
+    nan = torch.full_like(e_s, math.nan)
+    enough = count >= 3
+    return torch.where(enough, e_s, nan), torch.where(enough, e_st, nan)
+
+
+def shift_cost(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
+    """What the unknown disparity shift costs a prediction, ``E_s - E_st >= 0`` per image,
+    ``[B]`` (:func:`scale_fit_errors`): the part of its scale-only relative disparity error that
+    a shift would remove. 0 for a geometry-preserving prediction (``D = k * D*``) and wherever a
+    shift is unidentifiable; grows with an injected shift; invariant to scale. A distortion that
+    no shift explains (e.g. ``D = D*^k``, a compressed depth range) leaves ``E_s`` high but
+    ``E_st`` high too, so it costs little here."""
+    e_s, e_st = scale_fit_errors(disparity_pred, disparity_gt, mask)
+    return (e_s - e_st).clamp_min(0.0)
+
+
+def _rms(values: Tensor, count: Tensor) -> Tensor:
+    return torch.sqrt((values * values).sum(1) / count.clamp_min(1.0))

@@ -6,7 +6,7 @@ resolution, in the space the caller declares, framing its :class:`~gp2.evaluatio
 Files live at ``DIR/<dataset>/<id>.{npz,npy,pfm,png}``. :class:`PredictionWriter` writes what
 the evaluator scored, at the cropped GT size, as ``.npz``: ``prediction`` (float32, the
 evaluation's space) and ``disparity`` (float32, the network's disparity resized in disparity, which
-the scale-and-shift scores and ``disparity_shift_err`` are fitted to: no single map in another
+the scale-and-shift scores and ``shift_cost`` are fitted to: no single map in another
 space can carry it), so that :func:`file_predictor` reproduces every column of a run exactly.
 A one-map file (``.npy``/``.pfm``/``.png``, or an ``.npz`` without ``disparity``: another
 method's output, or a gp2 run saved before the ``.npz``) is scored from that map alone, its
@@ -31,8 +31,9 @@ from gp2.errors import SampleReadError
 from gp2.evaluation.scoring import Frame, as_framed
 from gp2.fileio import atomic_path
 from gp2.models.inference import DEFAULT_MAX_PIXELS, check_network_size, network_input_size
+from gp2.models.lrn import input_multiple
 from gp2.paths import check_relative_name, contained
-from gp2.structures import Sample
+from gp2.structures import PredictionSpace, Sample
 
 PREDICTION_SUFFIXES = (".npz", ".npy", ".pfm", ".png")
 SAVED_KEYS = ("prediction", "disparity")  # the arrays of a saved .npz; disparity optional
@@ -80,7 +81,10 @@ def model_predictor(
     (``None``: no cap)."""
 
     def predict(samples: list[Sample]) -> list[Tensor]:
-        sizes = [network_input_size(*s["image"].shape[-2:], short_side=short_side) for s in samples]
+        sizes = [
+            network_input_size(*s["image"].shape[-2:], short_side, input_multiple(model))
+            for s in samples
+        ]
         for sample, size in zip(samples, sizes):
             check_network_size(tuple(sample["image"].shape[-2:]), size, max_pixels)
         images = [resize_image(s["image"], size) for s, size in zip(samples, sizes)]
@@ -93,6 +97,11 @@ def model_predictor(
         return outputs
 
     return Predictor(predict, Frame.SAMPLE)
+
+
+def model_space(model: torch.nn.Module) -> PredictionSpace:
+    """The space a model predicts: its ``output_space`` (default log depth)."""
+    return PredictionSpace(getattr(model, "output_space", PredictionSpace.LOG_DEPTH))
 
 
 # --- files ---------------------------------------------------------------------------------------
@@ -192,7 +201,7 @@ def file_predictor(directory: str | Path, dataset: str) -> Predictor:
 
 ONE_MAP_WARNING = (
     "{folder}: prediction files with one map and no disparity: their scale_shift columns and "
-    "disparity_shift_err use the map's own disparity (right for another method's map; for a gp2 "
+    "shift_cost use the map's own disparity (right for another method's map; for a gp2 "
     "log-depth map saved before .npz, only close to the run's own scores)"
 )
 
@@ -225,3 +234,36 @@ class PredictionWriter:
 
     def evaluate(self) -> dict[str, int]:
         return {"num_saved": self.num_written}
+
+
+# --- what a run scores ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PredictionSource:
+    """What an evaluation scores: ``model`` (in eval mode, predicting its ``output_space``) run
+    at ``short_side`` with network inputs above ``max_pixels`` refused, or the files of any
+    method under ``directory`` (``DIR/<dataset>/<id>.*``) in ``space``."""
+
+    model: torch.nn.Module | None = None
+    directory: Path | None = None
+    space: PredictionSpace | str | None = None
+    short_side: int = 384
+    max_pixels: int | None = DEFAULT_MAX_PIXELS
+
+    def __post_init__(self) -> None:
+        if (self.model is None) == (self.directory is None):
+            raise ValueError("a prediction source is a model or a folder of predictions")
+        if self.directory is not None and self.space is None:
+            raise ValueError(f"predictions in {self.directory} need their space")
+
+    @property
+    def output_space(self) -> PredictionSpace:
+        """The space the predictions are in."""
+        return model_space(self.model) if self.model is not None else PredictionSpace(self.space)
+
+    def predictor(self, dataset: str, device: str | torch.device = "cpu") -> Predictor:
+        """The predictor of benchmark ``dataset``: the model on ``device``, or its files."""
+        if self.model is not None:
+            return model_predictor(self.model, device, self.short_side, self.max_pixels)
+        return file_predictor(self.directory, dataset)

@@ -14,7 +14,7 @@ The path, in order, each step once:
    (``Alignment.SCALE``: median scale in log depth; ``Alignment.SCALE_SHIFT``: least-squares
    scale and shift in disparity), giving a :class:`ScoredSample`;
 4. :func:`score_aligned`: depth (and point) metrics per alignment, then the row hooks: the
-   built-in geometry metrics (``disparity_shift_err``, ``scale_right_angle_err_deg``) and any
+   built-in geometry metrics (``shift_cost``, ``scale_right_angle_err_deg``) and any
    the caller adds. A hook maps a :class:`ScoredSample` to more columns of the row, so that an
    experiment adds e.g. planarity without a loop of its own.
 """
@@ -36,13 +36,11 @@ from torch import Tensor
 from gp2.evaluation.metrics import (
     POINT_METRICS,
     depth_metrics,
-    disparity_shift_error,
     ordinal_errors,
-    whdr,
+    shift_cost,
 )
 from gp2.evaluation.planarity import planarity_error, right_angle_error
 from gp2.evaluation.protocols import (
-    GroundTruth,
     Protocol,
     crop_border,
     crop_border_sample,
@@ -357,12 +355,17 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def disparity_shift_row(scored: ScoredSample) -> dict[str, float | None]:
-    """``disparity_shift_err`` (:func:`gp2.evaluation.metrics.disparity_shift_error`) of the
-    prediction's own disparity against the true one, on the valid pixels."""
+# Columns summarised by their median over images, not their mean: costs with a heavy tail.
+MEDIAN_COLUMNS = ("shift_cost",)
+
+
+def shift_cost_row(scored: ScoredSample) -> dict[str, float | None]:
+    """``shift_cost`` (:func:`gp2.evaluation.metrics.shift_cost`) of the prediction's own
+    disparity against the true one, on the valid pixels: what the unknown disparity shift
+    costs it, 0 for a geometry-preserving prediction. Summarised as a median over images."""
     disparity_gt = depth_to_disparity(scored.depth_gt, scored.valid)
-    value = disparity_shift_error(scored.disparity, disparity_gt, scored.valid)[0]
-    return {"disparity_shift_err": _finite_or_none(float(value))}
+    value = shift_cost(scored.disparity, disparity_gt, scored.valid)[0]
+    return {"shift_cost": _finite_or_none(float(value))}
 
 
 def right_angle_row(scored: ScoredSample) -> dict[str, float | None]:
@@ -404,7 +407,7 @@ def planarity_row(scored: ScoredSample) -> dict[str, float | None]:
 
 
 # Computed for every sample (None where the sample lacks what a metric needs).
-BUILTIN_ROW_HOOKS: tuple[RowHook, ...] = (disparity_shift_row, right_angle_row)
+BUILTIN_ROW_HOOKS: tuple[RowHook, ...] = (shift_cost_row, right_angle_row)
 
 
 def _point_values(
@@ -485,32 +488,3 @@ def ordinal_row(values: Tensor, space: PredictionSpace | str, sample: Sample) ->
         errors = ordinal_errors(nearer_is_larger, pairs)
         row[f"{alignment.value}_whdr"] = float(errors.mean())
     return row
-
-
-class OrdinalEvaluator:
-    """Rows and summary of a dataset with ordinal GT (``GroundTruth.ORDINAL``): a consumer of
-    ``gp2.evaluation.evaluator.run_on_dataset`` (reset/process/evaluate) whose summary has the
-    dense one's shape (``{"scale": {"whdr": v}, "scale_shift": {...}, "extra": {}, ...}``).
-    WHDR averages every image's pairs (the official code counts every image)."""
-
-    def __init__(self, protocol: Protocol, space: PredictionSpace | str) -> None:
-        if protocol.ground_truth is not GroundTruth.ORDINAL:
-            raise ValueError(f"protocol {protocol.name} has {protocol.ground_truth.value} GT")
-        self.protocol, self.space = protocol, PredictionSpace(space)
-        self.rows: list[dict[str, Any]] = []
-
-    def reset(self) -> None:
-        self.rows = []
-
-    def process(self, sample: Sample, prediction: Tensor) -> None:
-        self.rows.append(ordinal_row(prediction, self.space, sample))
-
-    def evaluate(self) -> dict[str, Any]:
-        summary: dict[str, Any] = {
-            a.value: {"whdr": whdr([r[f"{a.value}_whdr"] for r in self.rows])} for a in ALIGNMENTS
-        }
-        summary["extra"] = {}
-        summary["num_samples"] = summary["num_scored"] = len(self.rows)
-        summary["default_alignment"] = DEFAULT_ALIGNMENT[self.space].value
-        summary["headline"] = self.protocol.headline
-        return summary

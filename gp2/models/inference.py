@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gp2.geometry import log_depth_to_depth, unproject
+from gp2.models.lrn import input_multiple
 
 # The largest network input (h * w) run without being asked: 2 Mpx (1024 x 2048, 384 x 5461).
 # B5-LRN in inference needs ~1 kB per input pixel on top of its 0.8 GB of weights (peak RSS on
@@ -62,17 +63,13 @@ def network_input_size(
     return h, w
 
 
-# The name this function had before the evaluator's copy was folded into it.
-network_size = network_input_size
-
-
 def predict(
     model: nn.Module,
     image_rgb: np.ndarray | Tensor,
     intrinsics: np.ndarray | Tensor | None = None,
     *,
     short_side: int = 384,
-    multiple: int = 32,
+    multiple: int | None = None,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
     too_large: Literal["refuse", "downscale"] = "refuse",
 ) -> dict[str, Tensor]:
@@ -83,7 +80,9 @@ def predict(
         image_rgb: RGB, uint8 in [0,255] or float in [0,1]; numpy ``[H,W,3]`` or a tensor
             ``[3,H,W]`` / ``[B,3,H,W]``.
         intrinsics: ``[3,3]`` (or ``[B,3,3]``) in pixels of *this* image; adds ``points``.
-        short_side, multiple: the network resolution (see :func:`network_input_size`).
+        short_side, multiple: the network resolution (see :func:`network_input_size`);
+            ``multiple`` defaults to the model's input stride (``input_multiple``: 32, or a
+            ViT's patch size).
         max_pixels: cap on the network input's pixels (``None``: none); above it the image is
             refused (``too_large="refuse"``, a ``ValueError``) or ``"downscale"``: run at the
             largest ``short_side`` that fits, with a warning.
@@ -98,6 +97,7 @@ def predict(
     image, batched = _as_batch(image_rgb)
     device = next(model.parameters()).device
     height, width = image.shape[-2:]
+    multiple = input_multiple(model) if multiple is None else multiple
     size = network_input_size(height, width, short_side, multiple)
     if too_large == "downscale" and max_pixels is not None and size[0] * size[1] > max_pixels:
         fitting = math.sqrt(max_pixels / (size[0] * size[1])) * short_side
@@ -164,6 +164,30 @@ def _as_batch(image_rgb: np.ndarray | Tensor) -> tuple[Tensor, bool]:
     return image, batched
 
 
+def inference_layout(model: nn.Module) -> bool:
+    """Whether ``model`` infers fastest on channels_last (NHWC) activations: yes unless one of
+    its modules asks for NCHW with ``fast_layout = "nchw"`` (the LeReS decoder, whose fast path
+    runs Winograd convs, NCHW only). The one rule of both inference paths: :func:`build_model`'s
+    eager default and :func:`optimize_for_inference`'s layout.
+
+    Measured on the eager module at 384x384, batch 1, 1 CPU thread
+    (docs/results/latency_layout.json, latency_layout_leres.json): NHWC is 1.3-2.1x faster for
+    Lite0-LRN, B5-LRN and unet_small (depthwise convs, 5x5 max-pools, the U-Net's narrow 3x3
+    convs) and no faster for LeReS (0.99x: ResNeXt's grouped convs). GPUs were not measured;
+    the same rule applies there.
+    """
+    return not any(getattr(m, "fast_layout", None) == "nchw" for m in model.modules())
+
+
+def use_inference_layout(model: nn.Module) -> nn.Module:
+    """``model`` with its layout switch (``model.channels_last``, where it has one) set to
+    :func:`inference_layout`; returned for chaining. Only the activations' layout changes:
+    outputs agree with NCHW to float rounding (max abs diff in docs/results/latency.json)."""
+    if hasattr(model, "channels_last"):
+        model.channels_last = inference_layout(model)
+    return model
+
+
 def optimize_for_inference(
     model: nn.Module, channels_last: bool | None = None, frozen_graph: bool | None = None
 ) -> nn.Module:
@@ -174,8 +198,8 @@ def optimize_for_inference(
       a ``BatchNorm2d`` child of the same module (timm EfficientNet/ResNet blocks, gp2
       ``ConvBN``/``ConvBNAct``, the LeReS decoder); timm's ``BatchNormAct2d`` keeps its activation.
     - Layout: ``channels_last`` (NHWC weights and activations) unless ``channels_last=False`` or,
-      by default (``None``), a submodule asks for NCHW with ``fast_layout = "nchw"``, as the LeReS
-      decoder does. Depthwise convs and 5x5 max-pools (Lite0, B5) are ~3x faster in NHWC.
+      by default (``None``), :func:`inference_layout` says NCHW (a submodule asks for it with
+      ``fast_layout = "nchw"``, as the LeReS decoder does).
     - In NCHW, every dense 3x3 stride-1 conv becomes a :class:`WinogradConv2d`: on CPU maps of at
       least ``WINOGRAD_MIN_PIXELS`` (48x48) it runs NNPACK's Winograd kernels, ~2.5x faster than
       oneDNN's direct convolution for LeReS's 256-channel decoder convs at 1 thread. Winograd rounds
@@ -191,7 +215,7 @@ def optimize_for_inference(
     """
     fast = copy.deepcopy(model).eval()
     if channels_last is None:
-        channels_last = not any(getattr(m, "fast_layout", None) == "nchw" for m in fast.modules())
+        channels_last = inference_layout(fast)
     with torch.no_grad():
         _fold_batchnorm(fast)
     if channels_last:
