@@ -34,20 +34,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    parser.add_argument("--run", action="append", required=True, metavar="LABEL=CKPT")
+    parser.add_argument("--run", action="append", required=True, metavar="LABEL=CKPT",
+                        help="a trained PCM checkpoint and its row label (repeatable)")  # fmt: skip
     parser.add_argument("--split", choices=(SEALED_SPLIT, DEVELOPMENT_SPLIT), default="test",
                         help="test: the sealed split; val: development scenes")  # fmt: skip
     parser.add_argument("--num", type=int, default=200, help="held-out scenes")
-    parser.add_argument("--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"))
+    parser.add_argument("--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"),
+                        help="scene size")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="scene seed of --split val")
-    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--batch-size", type=int, default=16, help="scenes per batch")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (small clouds: more threads only contend)")  # fmt: skip
     parser.add_argument("--fit-scenes", type=int, help="training scenes the constant is fit on "
                         "(default: all of the headline run's)")  # fmt: skip
-    parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("A", "B"))
+    parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("A", "B"),
+                        help="paired comparison of two runs")  # fmt: skip
     parser.add_argument("--headline", help="the run the table reports (default: the first --run)")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "pcm.json")
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "pcm.json",
+                        help="results file")  # fmt: skip
     args = parser.parse_args(argv)
     runs = {}
     for item in args.run:

@@ -27,7 +27,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("config",),
     ("data", "losses", "models"),
     ("evaluation",),
-    ("engine",),
+    ("engine", "predict"),
     ("bench",),
     ("experiments",),
 )

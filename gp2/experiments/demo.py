@@ -15,8 +15,10 @@ import dataclasses
 import json
 import math
 import shlex
+import signal
 import sys
 import time
+from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +28,7 @@ from gp2.data import build_dataset
 from gp2.engine.summary import format_summary as format_run_summaries
 from gp2.engine.trainer import Trainer
 from gp2.evaluation import evaluate_model
-from gp2.experiments.parallel import spawn_pool
+from gp2.experiments.parallel import TaskStopped, spawn_pool
 from gp2.experiments.sealed import provenance, split_spec, utc_now
 from gp2.fileio import write_json
 from gp2.models import load_model
@@ -140,9 +142,7 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     start = time.perf_counter()
     configs = run_configs(cfg, demo)
     if demo.parallel and len(configs) > 1:
-        with spawn_pool(len(configs)) as pool:
-            futures = {label: pool.submit(fit, c) for label, c in configs.items()}
-            results = {label: future.result() for label, future in futures.items()}
+        results = _fit_in_parallel(configs)
     else:
         results = {}
         for label, run_cfg in configs.items():
@@ -152,7 +152,7 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     rerun = all(r.get("finished_before") for r in results.values())
     finished = not any(r.get("interrupted") for r in results.values())
     scored_utc = None
-    if cfg.task.name == "depth" and demo.test is not None and finished:
+    if cfg.task.name == "depth" and demo.test is not None and finished and not rerun:
         scored_utc = utc_now()
         for label, run_cfg in configs.items():
             results[label]["test_metrics"] = score_on_sealed(run_cfg, demo.test)
@@ -194,6 +194,56 @@ def evaluation_record(cfg: Config, demo: DemoConfig, scored_utc: str | None) -> 
         record["table_split"] = f"test:{demo.test}"
         record["sealed"] = provenance(CLAIM, [scored_utc] if scored_utc else [])
     return record
+
+
+def _fit_in_parallel(configs: dict[str, Config]) -> dict[str, dict[str, Any]]:
+    """Every run in its own process (``gp2.experiments.parallel``). A SIGTERM/SIGINT reaches
+    each run, which saves and stops; this process waits for all of them and prints each one's
+    state. A run's error is raised once every run has ended."""
+    errors: list[BaseException] = []
+    results: dict[str, dict[str, Any]] = {}
+    with spawn_pool(len(configs)) as pool:
+        futures = {label: pool.submit(fit, c) for label, c in configs.items()}
+        for label, future in futures.items():
+            try:
+                results[label] = future.result()
+            except (TaskStopped, CancelledError) as stop:
+                signum = getattr(stop, "signum", None) or pool.stop_signal or signal.SIGTERM
+                results[label] = _not_started(configs[label], signum)
+            except Exception as error:  # the other runs still end (and save) first
+                errors.append(error)
+                results[label] = {"error": error, "run_dir": configs[label].train.run_dir}
+    stopped = pool.stop_signal or next(
+        (r["signal"] for r in results.values() if r.get("signal")), None
+    )
+    if stopped:
+        print(f"{signal.Signals(stopped).name}: every run has stopped")
+        for label, result in results.items():
+            print(f"  {label}: {_run_state(result)}")
+    if errors:
+        raise errors[0]
+    return results
+
+
+def _not_started(cfg: Config, signum: int) -> dict[str, Any]:
+    """The summary of a run stopped before its first step (nothing new to save)."""
+    return {
+        "run_dir": cfg.train.run_dir, "step": None, "max_steps": cfg.train.max_steps,
+        "interrupted": True, "signal": int(signum), "metrics": {}, "not_started": True,
+    }  # fmt: skip
+
+
+def _run_state(result: dict[str, Any]) -> str:
+    if "error" in result:
+        return f"failed: {result['error']}"
+    if result.get("not_started"):
+        return f"stopped before training began (run_dir {result['run_dir']})"
+    if result.get("interrupted"):
+        return (
+            f"stopped at step {result['step']} of {result['max_steps']}, saved "
+            f"{result['checkpoint']}; run the same command to resume"
+        )
+    return f"finished at step {result['step']} of {result['max_steps']} ({result['run_dir']})"
 
 
 def format_summary(results: dict[str, dict[str, Any]], cfg: Config, demo: DemoConfig) -> str:

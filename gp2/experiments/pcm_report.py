@@ -70,9 +70,12 @@ def held_out_scenes(split: str, num: int, size: tuple[int, int], seed: int) -> t
     return dataset, {"dataset": "synthetic", "split": split, **options}
 
 
-def run_record(path: Path) -> dict[str, Any]:
-    """What the checkpoint says about its training: steps, settings, wall time."""
+def run_record(path: str | Path) -> dict[str, Any]:
+    """What a PCM checkpoint says about its training: steps, settings, wall time (seconds from
+    the run's ``config.yaml`` to the checkpoint)."""
+    path = Path(path)
     state = load_torch_file(path, "PCM checkpoint")
+    state = state if isinstance(state, dict) else {}
     config = state.get("config", {})
     config_file = path.parent / "config.yaml"
     wall = path.stat().st_mtime - config_file.stat().st_mtime if config_file.is_file() else None
