@@ -66,7 +66,7 @@ demo:
   parallel: true                  # the three runs at once on the two cores
   test: rooms_indoor              # the sealed test split (docs/results/sealed_splits.json)
   max_scale_delta1_err: 0.08      # the absolute targets, checked as PASS/FAIL lines
-  max_affine_delta1_err: 0.05
+  max_scale_shift_delta1_err: 0.05
   max_shift_cost_ratio_to_reference: 1.25
   min_shift_cost_ratio: 4.0
   seed_spread: docs/results/ablation.json   # the default ablation (same recipe, same test split)

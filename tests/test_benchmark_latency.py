@@ -25,7 +25,7 @@ TINY = {"size": 32, "runs": 3, "warmup": 1}
 
 def test_one_interleaved_run_times_every_mode_and_keeps_the_official_record(tmp_path):
     timings = {"official_eager_ms": 3, "gp2_eager_ms": 2, "gp2_fast_ms": 1}
-    record = {"date": "2026-12-16", "machine": "m", "settings": "s", "source": "issue",
+    record = {"date": "2026-12-16", "machine": "m", "settings": "s", "source": "a note",
               "models": {"tiny_lrn": timings}}  # fmt: skip
     models = ["tiny_lrn", "small_lrn"]
     data = latency_report(models, ["--x"], previous={"official_record": record}, **TINY)

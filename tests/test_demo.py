@@ -74,16 +74,16 @@ def test_three_runs_in_parallel_equal_sequential_runs_and_the_json_holds_the_sea
         assert list(parallel[label]["test_metrics"]) == ["test:tiny"]
         assert parallel[label]["test_metrics"]["test:tiny"]["num_samples"] == 4
     record = json.loads((tmp_path / "par" / "demo_results.json").read_text())
-    keys = {"uts_delta1_err", "affine_delta1_err", "shift_cost", "right_angle_err_deg"}
+    keys = {"scale_delta1_err", "scale_shift_delta1_err", "shift_cost", "right_angle_err_deg"}
     assert set(record["runs"]) == {"gp2", "utss_only", "uts_only"}
     assert all(set(row) == keys | {"seconds"} and row["seconds"] > 0
                for row in record["runs"].values())  # fmt: skip
     # The table is the sealed split's (4 scenes), not the in-training validation's (3).
     sealed_gp2 = parallel["gp2"]["test_metrics"]["test:tiny"]
     assert record["runs"]["gp2"]["shift_cost"] == sealed_gp2["extra"]["shift_cost"]
-    assert record["runs"]["gp2"]["uts_delta1_err"] == sealed_gp2["scale"]["delta1_err"]
+    assert record["runs"]["gp2"]["scale_delta1_err"] == sealed_gp2["scale"]["delta1_err"]
     val_gp2 = parallel["gp2"]["metrics"]["synthetic_val"]
-    assert record["runs"]["gp2"]["uts_delta1_err"] != val_gp2["scale"]["delta1_err"]
+    assert record["runs"]["gp2"]["scale_delta1_err"] != val_gp2["scale"]["delta1_err"]
     evaluation = record["evaluation"]
     assert evaluation["table_split"] == "test:tiny"
     assert evaluation["validation_sets"][0]["split"] == "val"
@@ -120,7 +120,7 @@ def _table(gp2=(0.1, 0.05, 0.1), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1)):
 
     def row(values):
         delta, affine, shift = values
-        return dict(uts_delta1_err=delta, affine_delta1_err=affine, shift_cost=shift,
+        return dict(scale_delta1_err=delta, scale_shift_delta1_err=affine, shift_cost=shift,
                     right_angle_err_deg=1.0, seconds=1.0)  # fmt: skip
 
     return {"gp2": row(gp2), "utss_only": row(utss), "uts_only": row(uts)}
@@ -129,7 +129,7 @@ def _table(gp2=(0.1, 0.05, 0.1), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1)):
 DEMO = DemoConfig(
     reference="uts_only",
     max_scale_delta1_err=0.08,
-    max_affine_delta1_err=0.05,
+    max_scale_shift_delta1_err=0.05,
     max_shift_cost_ratio_to_reference=1.25,
     min_shift_cost_ratio=4.0,
 )
@@ -155,8 +155,8 @@ def test_a_main_run_with_no_shift_cost_does_not_divide_by_zero():
     assert lines[2].startswith("PASS") and lines[3].startswith("PASS") and "infx" in lines[3]
 
 
-STDS = {"gp2": {"uts_delta1_err": 0.03, "affine_delta1_err": 0.003},
-        "utss_only": {"uts_delta1_err": 0.04, "affine_delta1_err": 0.004}}  # fmt: skip
+STDS = {"gp2": {"scale_delta1_err": 0.03, "scale_shift_delta1_err": 0.003},
+        "utss_only": {"scale_delta1_err": 0.04, "scale_shift_delta1_err": 0.004}}  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -118,8 +118,8 @@ def test_fast_path_matches_eager(leres):
     image = torch.rand(1, 3, 96, 128)
     with torch.inference_mode():
         diff = (fast(image) - leres(image)).abs().max().item()
-    # The acceptance bound of the fast path is 1e-4 (issue #15); measured 1.4e-6 here, 3.3e-6 at
-    # 384x384.
+    # The fast path promises < 1e-4 in log-depth (gp2.models.inference); measured 1.4e-6 here,
+    # 3.3e-6 at 384x384.
     assert diff < 1e-5
     assert list(fast.build_seconds) == ["1x3x96x128"]
 

@@ -314,7 +314,7 @@ def test_a_pcm_run_prints_its_metrics_and_writes_no_depth_table(tmp_path):
     assert not (tmp_path / "demo_results.json").exists()
 
 
-def test_eval_pcm_reports_the_named_headline_with_the_issue_schema(tmp_path):
+def test_eval_pcm_reports_the_named_headline_by_metric_and_row(tmp_path):
     import json
 
     from gp2.models import save_model

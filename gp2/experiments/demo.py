@@ -43,10 +43,10 @@ COLUMNS = (
     ("extra", "shift_cost"),
     ("extra", "scale_right_angle_err_deg"),
 )
-# demo_results.json names (the issue's schema) of the table's metrics.
+# demo_results.json names of the table's metrics (its schema).
 RESULT_KEYS = {
-    "uts_delta1_err": (Alignment.SCALE.value, "delta1_err"),
-    "affine_delta1_err": (Alignment.SCALE_SHIFT.value, "delta1_err"),
+    "scale_delta1_err": (Alignment.SCALE.value, "delta1_err"),
+    "scale_shift_delta1_err": (Alignment.SCALE_SHIFT.value, "delta1_err"),
     "shift_cost": ("extra", "shift_cost"),
     "right_angle_err_deg": ("extra", "scale_right_angle_err_deg"),
 }
@@ -70,7 +70,7 @@ class DemoConfig:
     checks read the last in-training validation (``eval.sets``, split val)."""
     max_scale_delta1_err: float | None = None
     """Target: the main run's scale-only delta1 error is at most this."""
-    max_affine_delta1_err: float | None = None
+    max_scale_shift_delta1_err: float | None = None
     """Target: the main run's scale-and-shift (structure) delta1 error is at most this."""
     max_shift_cost_ratio_to_reference: float | None = None
     """Target: the main run's shift cost is at most this many times the reference's."""
@@ -269,7 +269,7 @@ def _table_metrics(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """``{run: {uts_delta1_err, affine_delta1_err, shift_cost, right_angle_err_deg,
+    """``{run: {scale_delta1_err, scale_shift_delta1_err, shift_cost, right_angle_err_deg,
     seconds}}`` on the sealed test split when it was scored, else on the first eval set (the
     ``runs`` of ``demo_results.json``)."""
     out = {}
@@ -325,16 +325,16 @@ def target_checks(table: dict[str, dict[str, float]], demo: DemoConfig) -> list[
 
     row = table[main]
     if demo.max_scale_delta1_err is not None:
-        value = row["uts_delta1_err"]
+        value = row["scale_delta1_err"]
         check(
             value <= demo.max_scale_delta1_err,
             f"{main} scale-only delta1 err {value:.4f} <= {demo.max_scale_delta1_err}",
         )
-    if demo.max_affine_delta1_err is not None:
-        value = row["affine_delta1_err"]
+    if demo.max_scale_shift_delta1_err is not None:
+        value = row["scale_shift_delta1_err"]
         check(
-            value <= demo.max_affine_delta1_err,
-            f"{main} scale_shift delta1 err {value:.4f} <= {demo.max_affine_delta1_err}",
+            value <= demo.max_scale_shift_delta1_err,
+            f"{main} scale_shift delta1 err {value:.4f} <= {demo.max_scale_shift_delta1_err}",
         )
     limit = demo.max_shift_cost_ratio_to_reference
     if limit is not None and demo.reference in table:
@@ -370,7 +370,7 @@ def seed_stds(demo: DemoConfig) -> dict[str, dict[str, float]]:
     if demo.seed_spread is None or not Path(demo.seed_spread).is_file():
         return {}
     cells = json.loads(Path(demo.seed_spread).read_text(encoding="utf-8"))["cells"]
-    metrics = {"uts_delta1_err": "delta1_err", "affine_delta1_err": "structure_delta1_err"}
+    metrics = {"scale_delta1_err": "delta1_err", "scale_shift_delta1_err": "structure_delta1_err"}
     return {
         label: {key: cells[cell]["metrics"]["indoor"][name]["std"] for key, name in metrics.items()}
         for label, cell in demo.seed_cells.items()
@@ -388,8 +388,8 @@ def seed_spread_checks(
         return [f"SKIP: the gaps {other} - {main} against the seed spread (no ablation results)"]
     lines = []
     for key, name, beyond in (
-        ("uts_delta1_err", "scale-only", True),
-        ("affine_delta1_err", "structure (scale_shift)", False),
+        ("scale_delta1_err", "scale-only", True),
+        ("scale_shift_delta1_err", "structure (scale_shift)", False),
     ):
         gap = table[other][key] - table[main][key]
         spread = math.hypot(stds[main][key], stds[other][key])  # std of a difference of two runs

@@ -41,9 +41,9 @@ def fill_tables(text: str, results_dir: Path) -> str:
 # --- the tables ---------------------------------------------------------------------------------
 
 DEMO_COLUMNS = (
-    ("uts_delta1_err", "scale-only δ1.25 err"),
-    ("affine_delta1_err", "scale+shift δ1.25 err"),
-    ("disparity_shift_err", "disparity-shift err"),
+    ("scale_delta1_err", "scale-only δ1.25 err"),
+    ("scale_shift_delta1_err", "scale+shift δ1.25 err"),
+    ("shift_cost", "shift cost (median)"),
     ("right_angle_err_deg", "right-angle err (°)"),
     ("seconds", "wall time (s)"),
 )
@@ -74,7 +74,7 @@ def demo_printed(results_dir: Path) -> str:
 ABLATION_COLUMNS = (
     ("delta1_err", "scale-only δ"),
     ("structure_delta1_err", "scale+shift δ"),
-    ("disparity_shift_err", "shift err"),
+    ("shift_cost", "shift cost"),
     ("right_angle_err_deg", "right-angle (°)"),
     ("rel", "rel"),
     ("point_rmse", "point RMSE (m)"),
@@ -160,15 +160,16 @@ def frontier_table(results_dir: Path) -> str:
             fmt_loadavg(row.get("loadavg")),
             fmt(row.get("gp2_scale_delta") or row.get("const_scale_delta")),
             fmt(row.get("gp2_affine_delta")),
-            fmt(row.get("gp2_shift_err")),
             fmt(row.get("utss_scale_delta")),
         ])  # fmt: skip
+    # The rows' disparity-shift error (a regression intercept) read a log-log slope as a shift,
+    # and two of its values were computed with a known bug: the column is dropped, not shown.
     header = ["lever", "setting", "steps", "ms/step", "loadavg", "scale δ", "scale+shift δ",
-              "shift err", "UTSS-only scale δ"]  # fmt: skip
+              "UTSS-only scale δ"]  # fmt: skip
     return markdown_table(header, rows)
 
 
-# --- the point-cloud module (issue #16): focal and shift recovery ------------------------------
+# --- the point-cloud module: focal and shift recovery ------------------------------------------
 
 PCM_ROWS = (
     ("pcm", "PCM trained here: recovered focal and shift"),

@@ -15,9 +15,9 @@ Why this shape and not the LRN decoder of the GP² models:
   cheapest op per useful FLOP; no attention, pooling pyramids or depthwise convs (slow on CPU).
 - skips are concatenated, not added: the decoder chooses how much fine detail to keep;
 - NHWC activations (``model.channels_last``, which the training config turns on): 10 % faster
-  per training step on one CPU core at 32-64 px (measured, issue #12).
-Measured on one core (issue #12): at equal CPU time, 32x32 inputs learn room geometry better
-than 64x64 (more steps beat more pixels), and so the coarsest level is 1x1 there.
+  per training step on one CPU core at 32-64 px (measured; docs/results/frontier.json).
+Measured on one core (docs/results/frontier.json): at equal CPU time, 32x32 inputs learn room
+geometry better than 64x64 (more steps beat more pixels), and so the coarsest level is 1x1 there.
 """
 
 from __future__ import annotations

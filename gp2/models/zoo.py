@@ -148,7 +148,7 @@ def tiny_lrn(pretrained: str | None = None, num_stages: int = 4) -> DepthModel:
 @MODELS.register("unet_small")
 def unet_small(pretrained: str | None = None) -> DepthModel:
     """0.88 M-param U-Net, levels [16,32,48,64,96,128] at strides 1..32 (random init): learns
-    room geometry fastest per CPU-second at 32x32 (issue #12; gp2/models/unet.py says why)."""
+    room geometry fastest per CPU-second at 32x32 (gp2/models/unet.py says why)."""
     _no_weights("unet_small", pretrained)
     widths = (16, 32, 48, 64, 96, 128)
     return DepthModel(UNetEncoder(widths, depth=2), UNetDecoder(widths, depth=1))

@@ -6,7 +6,7 @@ Layout (docs/design.md §10)::
     <root>/ReDWeb_V1/RDs/<name>.png         8-bit grey, same stem
 
 The map is a negative disparity: 0 is nearest, larger is farther, 255 is masked (MiDaS
-maintainer, MiDaS issue #16). The target is ``1 - v/255``: an affine map of ``-v``, so a
+maintainers on the MiDaS tracker). The target is ``1 - v/255``: an affine map of ``-v``, so a
 disparity up to the scale and shift the UTSS loss ignores, larger = nearer. No official split:
 every pair belongs to ``train``.
 """
