@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from gp2.config import from_dict
+from gp2.config import from_dict, load_config, to_dict
 from gp2.data import build_dataset
 from gp2.engine.trainer import Trainer
 from gp2.errors import ConfigError, TrainingError
@@ -314,6 +314,14 @@ def test_a_pcm_run_prints_its_metrics_and_writes_no_depth_table(tmp_path):
     assert not (tmp_path / "demo_results.json").exists()
 
 
+# pcm_synthetic's recorded config with 4 training scenes: what the constant is fitted on.
+TINY_TRAINING = to_dict(
+    load_config(
+        "pcm_synthetic", ["data.train.0.options.num=4", f"data.train.0.options.size={SIZE}"]
+    )
+)
+
+
 def test_eval_pcm_reports_the_named_headline_by_metric_and_row(tmp_path):
     import json
 
@@ -324,9 +332,11 @@ def test_eval_pcm_reports_the_named_headline_by_metric_and_row(tmp_path):
         pcm = build_pcm(**TINY_PCM, normals=True)
         with torch.no_grad():
             pcm.focal_model.head[-1].bias.fill_(math.log(alpha))
-        paths[label] = save_model(tmp_path / f"{label}.pt", pcm)
+        # As a training run saves it: the weights and the config its constant is fitted from.
+        paths[label] = save_model(tmp_path / f"{label}.pt", pcm, config=TINY_TRAINING)
     out = tmp_path / "pcm.json"
-    argv = ["--num", "3", "--size", *map(str, SIZE), "--out", str(out), "--compare"]
+    argv = ["--split", "val", "--num", "3", "--size", *map(str, SIZE), "--out", str(out)]
+    argv += ["--compare"]
     argv += ["identity", "shrunk", "--headline", "shrunk"]
     argv += [a for label, path in paths.items() for a in ("--run", f"{label}={path}")]
     done = run_script("eval_pcm", argv)
@@ -340,6 +350,13 @@ def test_eval_pcm_reports_the_named_headline_by_metric_and_row(tmp_path):
     assert identity["pcm"]["focal_rel_err"] == pytest.approx(
         identity["fixed_60deg"]["focal_rel_err"], rel=1e-6
     )
-    assert set(result["point_rmse"]) == {"pcm", "fixed_60deg", "true_intrinsics", "no_recovery"}
-    assert result["comparisons"][0]["compared"] == ["identity", "shrunk"]
+    rows = {"pcm", "best_constant_focal", "constant_focal_and_shift", "fixed_60deg",
+            "true_intrinsics", "no_recovery"}  # fmt: skip
+    assert set(result["point_rmse"]) == rows
+    assert result["constant_baseline"]["fitted_on"]["num"] == 4  # the recorded training scenes
+    compared = [c["compared"] for c in result["comparisons"]]
+    assert compared == [
+        ["shrunk:pcm", "shrunk:best_constant_focal"],
+        ["identity:pcm", "shrunk:pcm"],
+    ]
     assert run_script("eval_pcm", [*argv, "--headline", "nobody"]).returncode == 2  # argparse

@@ -167,8 +167,9 @@ def rehearse(config: str, runner: CommandRunner, data: Path, env: dict, out: Pat
     checkpoint = run_dir / "last.pt"
     cfg, _ = load_experiment(config)
     if cfg.task.name == "pcm":
-        score = ["scripts/eval_pcm.py", "--run", f"final={checkpoint}", "--num", "2",
-                 "--out", str(out / "pcm.json")]  # fmt: skip
+        # The sealed split is fixed at 200 scenes: a rehearsal scores a few val scenes.
+        score = ["scripts/eval_pcm.py", "--run", f"final={checkpoint}", "--split", "val",
+                 "--num", "2", "--out", str(out / "pcm.json")]  # fmt: skip
         step("eval_pcm", score)
         return problems
     evaluation = out / "eval"

@@ -96,7 +96,13 @@ def run_record(path: str | Path) -> dict[str, Any]:
 def training_constant(path: Path, max_samples: int | None = None) -> tuple[ConstantBaseline, dict]:
     """The constant baseline fitted on the training scenes of checkpoint ``path`` (its first
     training set, as its recorded config names it), with the record of what it was fitted on."""
-    config = from_dict(load_torch_file(path, "PCM checkpoint")["config"])
+    state = load_torch_file(path, "PCM checkpoint")
+    if not isinstance(state, dict) or "config" not in state:
+        raise ConfigError(
+            f"{path}: holds no training config, so the best-constant baseline has no training "
+            f"scenes to be fitted on; pass the run's own checkpoint (run_dir/last.pt) as --headline"
+        )
+    config = from_dict(state["config"])
     spec = config.data.train[0]
     dataset = build_dataset(spec.name, config.data.roots.get(spec.name), "train", **spec.options)
     ranges = {key: tuple(config.task.options[key]) for key in RANGES if key in config.task.options}
