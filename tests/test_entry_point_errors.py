@@ -6,10 +6,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +30,7 @@ ENTRY_POINTS = {
     "visualize": ("visualize", "--dataset synthetic --checkpoint {bad} --out o"),
     "convert_official": ("convert_official", "{bad} o.pt --from gp2 --model lite0_lrn"),
     "export_onnx": ("export_onnx", "o.onnx --checkpoint {bad}"),
-    "eval_pcm": ("eval_pcm", "--run a={bad} --num 1 --size 32 32 --out o.json"),
+    "eval_pcm": ("eval_pcm", "--run a={bad} --split val --num 1 --size 32 32 --out o.json"),
 }
 # visualize --pcm-checkpoint and predict --focal auto read theirs with load_pcm, as eval_pcm does.
 
@@ -54,27 +50,26 @@ def write_bad_file(folder: Path, kind: str) -> Path:
     return path
 
 
-def run_script(name: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(REPO / "scripts" / f"{name}.py"), *argv]
-    return subprocess.run(command, capture_output=True, text=True, cwd=cwd, timeout=600)
+def run_script(commands, name: str, argv: list[str], cwd: Path):
+    """``python scripts/<name>.py ARGV`` in ``cwd``, as typed (the session's command runner)."""
+    return commands.run([f"scripts/{name}.py", *argv], cwd=cwd)
 
 
 CASES = [(entry, kind) for entry in ENTRY_POINTS for kind in ("truncated", "not_torch")]
 CASES.append(("predict", "pickled_code"))
 
 
-def test_a_bad_torch_file_is_one_error_line_naming_it(tmp_path):
+def test_a_bad_torch_file_is_one_error_line_naming_it(tmp_path, commands):
     image = np.random.default_rng(0).integers(0, 255, (40, 56, 3), dtype=np.uint8)
     write_image_rgb(tmp_path / "img.png", image)
     bad = {kind: write_bad_file(tmp_path, kind) for kind in {kind for _, kind in CASES}}
 
-    def attempt(case: tuple[str, str]) -> tuple[tuple[str, str], subprocess.CompletedProcess]:
-        script, argv = ENTRY_POINTS[case[0]]
-        return case, run_script(script, argv.format(bad=bad[case[1]]).split(), tmp_path)
-
-    # Side by side: each process spends seconds importing torch and timm.
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        done = dict(pool.map(attempt, CASES))
+    done = {}
+    for entry, kind in CASES:
+        script, argv = ENTRY_POINTS[entry]
+        done[entry, kind] = run_script(
+            commands, script, argv.format(bad=bad[kind]).split(), tmp_path
+        )
     for (entry, kind), result in done.items():
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         where = f"{entry} on a {kind} file: {result.stderr[-1500:]}"
@@ -85,12 +80,12 @@ def test_a_bad_torch_file_is_one_error_line_naming_it(tmp_path):
     assert not (tmp_path / "o").exists()  # nothing was written before the file was read
 
 
-def test_compare_refuses_a_file_that_is_not_an_eval_summary_in_one_line(tmp_path):
+def test_compare_refuses_a_file_that_is_not_an_eval_summary_in_one_line(tmp_path, commands):
     (tmp_path / "binary.json").write_bytes(bytes(range(128, 256)))
     (tmp_path / "index.json").write_text(json.dumps({"format": "gp2-predictions-2", "images": {}}))
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        done = list(pool.map(lambda name: run_script("compare", [name], tmp_path),
-                             ["binary.json", "index.json"]))  # fmt: skip
+    done = [
+        run_script(commands, "compare", [name], tmp_path) for name in ("binary.json", "index.json")
+    ]
     for name, result in zip(["binary.json", "index.json"], done):
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert result.returncode == BAD_INPUT and len(lines) == 1, result.stderr[-1500:]

@@ -5,8 +5,8 @@ layouts under one ``$GP2_DATA_ROOT`` -> ``make_manifest.py`` for each -> ``train
 final summary printed) -> the same command again (it says the run is finished, exit 0, nothing
 rewritten) -> ``eval.py`` on the checkpoint over the six benchmarks of the paper's table (exit 0,
 provenance recorded) -> ``predict.py`` on a folder with one corrupt image (the good ones written,
-the bad one named) -> ``compare.py``. A PCM recipe is scored by ``eval_pcm.py`` and used through
-``predict.py --focal auto``. One recipe also trains under ``torchrun --nproc_per_node 2``.
+the bad one named) -> ``compare.py``. A PCM recipe is scored by ``eval_pcm.py`` on a few val
+scenes instead. One recipe also trains under ``torchrun --nproc_per_node 2``.
 
 Only run length and size are overridden (a few steps, 32-64 px, one loader process); every other
 setting is the recipe's. Commands run as typed, through :mod:`tests.fixtures.commands`.
