@@ -8,9 +8,6 @@ from __future__ import annotations
 
 import errno
 import json
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -49,12 +46,12 @@ def random_image(path: Path, seed: int, size=(40, 56)) -> Path:
     return path
 
 
-def predict_cli(cwd: Path, *argv: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(REPO / "scripts" / "predict.py"), "--no-progress", *argv]
-    return subprocess.run(command, capture_output=True, text=True, cwd=cwd, timeout=600)
+def predict_cli(commands, cwd: Path, *argv: str):
+    """``python scripts/predict.py --no-progress ARGV`` in ``cwd``, as typed."""
+    return commands.run(["scripts/predict.py", "--no-progress", *argv], cwd=cwd)
 
 
-def error_line(result: subprocess.CompletedProcess) -> str:
+def error_line(result) -> str:
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr[-2000:]
     return lines[0]
@@ -67,7 +64,7 @@ def tree(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def cli(tmp_path_factory):
+def cli(tmp_path_factory, commands):
     """Five user sessions, run side by side; each returns what it needs checked."""
     root = tmp_path_factory.mktemp("cli")
     torch.manual_seed(0)
@@ -83,24 +80,25 @@ def cli(tmp_path_factory):
     ckpt = ["--checkpoint", "demo.pt"]
 
     def mixed_folder_then_more():
-        first = predict_cli(root, *ckpt, "--input", "photos", "--out", "pred")
+        first = predict_cli(commands, root, *ckpt, "--input", "photos", "--out", "pred")
         second = predict_cli(
-            root, *ckpt, "--input", "more", "--out", "pred", "--space", "disparity"
+            commands, root, *ckpt, "--input", "more", "--out", "pred", "--space", "disparity"
         )
-        clash = predict_cli(root, *ckpt, "--input", "other", "--out", "pred")
+        clash = predict_cli(commands, root, *ckpt, "--input", "other", "--out", "pred")
         return first, second, clash
+
+    def run(*argv: str):
+        return predict_cli(commands, root, *ckpt, *argv)
 
     sessions = {
         "mixed": mixed_folder_then_more,
-        "out_is_input": lambda: predict_cli(root, *ckpt, "--input", "photos", "--out", "photos"),
-        "dotdot": lambda: predict_cli(root, *ckpt, "--input", "data/*/../../x.png", "--out", "dd"),
-        "fov0": lambda: predict_cli(root, *ckpt, "--input", "photos", "--out", "f0", "--fov", "0"),
-        "none": lambda: predict_cli(root, *ckpt, "--input", "nothing/*.png", "--out", "n"),
+        "out_is_input": lambda: run("--input", "photos", "--out", "photos"),
+        "dotdot": lambda: run("--input", "data/*/../../x.png", "--out", "dd"),
+        "fov0": lambda: run("--input", "photos", "--out", "f0", "--fov", "0"),
+        "none": lambda: run("--input", "nothing/*.png", "--out", "n"),
     }
     before = tree(root)
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {name: pool.submit(session) for name, session in sessions.items()}
-        results = {name: future.result() for name, future in futures.items()}
+    results = {name: session() for name, session in sessions.items()}
     return root, before, results
 
 
