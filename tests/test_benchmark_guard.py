@@ -5,8 +5,6 @@ fast layout is test_inference_layout.py's (deterministic); the guard measures it
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -68,7 +66,9 @@ def test_a_guard_run_repeats_the_baseline_settings():
 
 
 @pytest.mark.parametrize("scale, code", [(0.25, 0), (4.0, 1)])
-def test_the_script_exits_nonzero_when_a_ratio_fell_below_the_baseline(tmp_path, scale, code):
+def test_the_script_exits_nonzero_when_a_ratio_fell_below_the_baseline(
+    tmp_path, scale, code, commands
+):
     # A real baseline of a tiny model, its ratio then divided by 4 (the rerun must pass) or
     # multiplied by 4 (as if the default path had been 4x faster when the baseline was made: the
     # rerun must fail), far beyond the timing noise of a tiny model.
@@ -76,9 +76,7 @@ def test_the_script_exits_nonzero_when_a_ratio_fell_below_the_baseline(tmp_path,
     baseline["guard_ratios"] = {k: v * scale for k, v in baseline["guard_ratios"].items()}
     path = tmp_path / "baseline.json"
     path.write_text(json.dumps(baseline))
-    done = subprocess.run([sys.executable, "scripts/benchmark_latency.py", "--guard",
-                           "--baseline", str(path)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+    done = commands.run(["scripts/benchmark_latency.py", "--guard", "--baseline", str(path)], ROOT)
     assert done.returncode == code, done.stderr
     verdicts = [line for line in done.stdout.splitlines() if line.startswith(("PASS", "FAIL"))]
     assert len(verdicts) == 1 and verdicts[0].startswith(("PASS", "FAIL")[code])

@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -49,17 +46,17 @@ def world(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def runs(world):
-    """The two command lines, side by side (each spends seconds importing torch)."""
+def runs(world, commands):
+    """The two command lines, as typed (the session's command runner)."""
     root, checkpoint, _ = world
-    common = [sys.executable, str(REPO / "scripts" / "predict.py"), "--checkpoint", str(checkpoint)]
-    common += ["--no-progress", "--device", "cpu"]
+    common = ["scripts/predict.py", "--checkpoint", str(checkpoint), "--no-progress"]
+    common += ["--device", "cpu"]
     folder = ["--input", "images", "--out", "folder", "--fov", "60", "--batch-size", "2"]
     pattern = ["--input", "images/img_*.png", "--out", "glob", "--space", "log_disparity"]
-    commands = [[*common, *folder], [*common, *pattern, "--focal", "50"]]
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        done = list(pool.map(lambda c: subprocess.run(c, capture_output=True, text=True, cwd=root,
-                                                      timeout=600), commands))  # fmt: skip
+    done = [
+        commands.run(argv, cwd=root)
+        for argv in ([*common, *folder], [*common, *pattern, "--focal", "50"])
+    ]
     for result in done:
         assert result.returncode == 0, result.stderr[-2000:]
     return done

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -123,13 +121,13 @@ def test_config_yaml_names_the_resolved_roots_the_code_and_the_package_versions(
     assert to_dict(reloaded)["model"] == tree["model"] | to_dict(reloaded)["model"]
 
 
-def test_train_py_trains_a_plain_config_writes_results_and_prints_the_summary(tmp_path):
+def test_train_py_trains_a_plain_config_writes_results_and_prints_the_summary(tmp_path, commands):
     config = tmp_path / "plain.yaml"
     config.write_text(yaml.safe_dump(_with_eval(tiny_tree(tmp_path / "run", 2), **SCENES)))
-    command = [sys.executable, str(REPO / "scripts" / "train.py"), "--config", str(config)]
-    first = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    command = ["scripts/train.py", "--config", str(config)]
+    first = commands.run(command, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     assert "finished at step 2 of 2" in first.stdout and "delta1_err" in first.stdout
     assert not (tmp_path / "run" / "demo_results.json").exists()
-    again = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    again = commands.run(command, cwd=tmp_path)
     assert again.returncode == 0 and "already finished (step 2" in again.stdout
