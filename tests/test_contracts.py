@@ -18,10 +18,11 @@ import gp2.evaluation  # noqa: F401  (registers the metrics)
 from gp2.data import build_dataset, dataset_names
 from gp2.errors import ConfigError
 from gp2.evaluation.metrics import POINT_METRICS
-from gp2.losses import build_loss, loss_names
-from gp2.models import build_model, model_names
+from gp2.losses import NOT_DEPTH_LOSSES, build_loss, depth_loss_names, loss_names
+from gp2.losses.pcm import pcm_loss
+from gp2.models import NOT_IMAGE_MODELS, build_model, depth_model_names, model_names
 from gp2.models.lrn import input_multiple
-from gp2.models.pcm import pcm_loss, pcm_training_pair
+from gp2.models.pcm import pcm_training_pair
 from gp2.registry import DATASETS, METRICS
 from gp2.structures import PredictionSpace, Supervision, TargetKind, gt_grid_fits
 from tests.fixtures.registry import FIXTURES
@@ -67,7 +68,7 @@ def _input(model: torch.nn.Module, seed: int) -> torch.Tensor:
     return torch.rand(*shape, generator=torch.Generator().manual_seed(seed))
 
 
-@pytest.mark.parametrize("name", model_names())
+@pytest.mark.parametrize("name", depth_model_names())
 def test_model_forward_gives_finite_log_depth_per_image(name):
     model = _built(name).eval()
     assert PredictionSpace(model.output_space) == PredictionSpace.LOG_DEPTH
@@ -92,7 +93,7 @@ def test_the_entries_given_options_need_them():
             build_model(name)
 
 
-@pytest.mark.parametrize("name", [n for n in model_names() if n not in INFERENCE_CHAINS])
+@pytest.mark.parametrize("name", [n for n in depth_model_names() if n not in INFERENCE_CHAINS])
 def test_model_trains_through_a_depth_loss(name):
     model = _built(name).train()
     image = _input(model, seed=2)
@@ -239,11 +240,35 @@ def mixed_batch():
 
 
 def test_every_loss_declares_its_value_at_the_truth():
-    assert set(loss_names()) == ZERO_AT_TRUTH | set(NOT_ZERO_AT_TRUTH)
+    assert set(depth_loss_names()) == ZERO_AT_TRUTH | set(NOT_ZERO_AT_TRUTH)
     assert not ZERO_AT_TRUTH & set(NOT_ZERO_AT_TRUTH)
 
 
-@pytest.mark.parametrize("name", loss_names())
+def test_the_exempt_entries_are_registered_and_keep_their_own_contracts():
+    """A loss or model outside the depth contracts is still registered, says what it maps, and
+    holds its own: the PCM loss is zero at the truth and grows per factor; the PCM model
+    regresses two numbers per sample from a depth map and a focal."""
+    assert set(NOT_DEPTH_LOSSES) <= set(loss_names()) and set(NOT_IMAGE_MODELS) <= set(
+        model_names()
+    )
+    assert not set(NOT_DEPTH_LOSSES) & set(depth_loss_names())
+    assert not set(NOT_IMAGE_MODELS) & set(depth_model_names())
+    truth = {"focal_scale": torch.tensor([0.8, 1.5]), "shift": torch.tensor([0.1, -0.2])}
+    loss = build_loss("pcm")
+    per_sample, terms = loss(truth, truth)
+    assert torch.equal(per_sample, torch.zeros(2)) and set(terms) == {"focal_scale", "shift"}
+    off = {"focal_scale": truth["focal_scale"] + 0.1, "shift": truth["shift"] - 0.3}
+    torch.testing.assert_close(loss(off, truth)[0], torch.tensor([0.4, 0.4]))
+    torch.manual_seed(0)
+    pcm = build_model("pcm", num_points=64, width=4, grid=4).eval()
+    depth = torch.rand(2, 1, 16, 16, generator=torch.Generator().manual_seed(1)) + 1.0
+    pair = pcm_training_pair(depth, torch.full((2,), 20.0), generator=torch.Generator())
+    with torch.no_grad():
+        prediction = pcm(pair["depth_norm"], pair["focal_px"])
+    assert prediction["focal_scale"].shape == prediction["shift"].shape == (2,)
+
+
+@pytest.mark.parametrize("name", depth_loss_names())
 def test_loss_is_per_image_finite_and_the_weighted_sum_of_its_terms(name, mixed_batch):
     log_depth, target, mask, is_uts, _ = mixed_batch
     loss = _loss(name)
@@ -254,7 +279,7 @@ def test_loss_is_per_image_finite_and_the_weighted_sum_of_its_terms(name, mixed_
     torch.testing.assert_close(total, weighted)
 
 
-@pytest.mark.parametrize("name", loss_names())
+@pytest.mark.parametrize("name", depth_loss_names())
 def test_loss_is_best_at_the_truth(name, mixed_batch):
     log_depth, target, mask, is_uts, noise = mixed_batch
     at_truth, _ = _loss(name)(log_depth, target, mask, is_uts)
@@ -265,7 +290,7 @@ def test_loss_is_best_at_the_truth(name, mixed_batch):
     assert seen.any() and torch.all(at_truth[seen] < perturbed[seen])
 
 
-@pytest.mark.parametrize("name", loss_names())
+@pytest.mark.parametrize("name", depth_loss_names())
 def test_loss_ignores_the_unknown_depth_scale_and_log_depth_shift(name, mixed_batch):
     log_depth, target, mask, is_uts, noise = mixed_batch
     prediction = log_depth + noise

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from test_losses import per_image, ref_gp2, ref_uts, ref_utss
 
 from gp2 import losses
-from gp2.losses import build_loss, loss_names
+from gp2.losses import build_loss, depth_loss_names
 
 FEW = settings(max_examples=20, deadline=None)
 seeds = st.integers(0, 2**31 - 1)
@@ -116,7 +116,7 @@ def _loss_and_grad(name, l, t, m, u):
 
 
 @settings(max_examples=30, deadline=None)
-@given(batches(), st.sampled_from(loss_names()), junk, junk)
+@given(batches(), st.sampled_from(depth_loss_names()), junk, junk)
 def test_junk_in_masked_pixels_changes_nothing(batch, name, junk_pred, junk_target):
     l, d, m, is_uts = batch
     dirty_l = torch.where(m, l, junk_pred)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from gp2 import losses
-from gp2.losses import build_loss, loss_names, reduce_batch
+from gp2.losses import build_loss, depth_loss_names, reduce_batch
 
 # --- brute-force per-image references: a loop over images, plain torch ops on valid pixels ----
 
@@ -244,7 +244,7 @@ def test_a_built_loss_owns_min_valid_and_reduces_with_it(name):
 def test_batches_of_one_supervision_kind(rows):
     l, d, m, _ = make_batch(13)
     is_uts = torch.full((4,), rows == "all_uts")
-    for name in loss_names():
+    for name in depth_loss_names():
         x = l.clone().requires_grad_(True)
         total, terms = build_loss(name)(x, d, m, is_uts)
         reduce_batch(total, m).backward()  # must work even when every term is 0
@@ -299,7 +299,7 @@ def test_on_rows_equals_the_gathered_computation_exactly(monkeypatch, rows):
     assert u.all() or (target[~u][m[~u]] <= 0).any()
     target = torch.where(m, target, math.nan)  # junk at masked pixels
     cotangent = torch.randn(4, 4, generator=torch.Generator().manual_seed(0))
-    for name in loss_names():
+    for name in depth_loss_names():
         terms, grad = _terms_and_gradient(name, l, target, m, u, cotangent)
         with monkeypatch.context() as patch:
             patch.setattr(losses.core, "on_rows", gathered_on_rows)
@@ -418,7 +418,7 @@ def test_shape_and_dtype_errors_name_the_argument():
         losses.gp2_loss(l, d, m[:, :, :3], u)
 
 
-@pytest.mark.parametrize("name", loss_names())
+@pytest.mark.parametrize("name", depth_loss_names())
 def test_few_valid_pixels_give_exact_zero_and_zero_gradient(name):
     l, d, m, u = make_batch(7)
     m = m.clone()
@@ -435,7 +435,7 @@ def test_constant_target_gives_finite_loss_and_gradient():
     l, d, m, u = make_batch(8)
     flat = torch.full_like(d, 2.0)
     l = l.clone().requires_grad_(True)
-    for name in loss_names():
+    for name in depth_loss_names():
         total, _ = build_loss(name)(l, flat, m, u)
         assert torch.isfinite(total).all(), name
         total.sum().backward()
@@ -477,7 +477,7 @@ def test_float32_under_autocast():
 
 def test_registry_lists_required_names_and_misses_helpfully():
     required = {"gp2", "uts_only", "utss_only", "midas", "midas_ssi", "megadepth_grad", "silog"}
-    assert required | {"leres", "ilnr", "edge_ranking", "msgil"} <= set(loss_names())
+    assert required | {"leres", "ilnr", "edge_ranking", "msgil"} <= set(depth_loss_names())
     with pytest.raises(KeyError, match="Did you mean 'gp2'.*Known losss?: .*silog"):
         build_loss("gp3")
     with pytest.raises(ValueError, match="prediction"):

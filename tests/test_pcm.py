@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from gp2.losses.pcm import pcm_loss, pcm_loss_terms
 from gp2.models import build_model, load_model, save_model
 from gp2.models.pcm import (
     MIN_SHIFTED_DEPTH,
@@ -15,8 +16,6 @@ from gp2.models.pcm import (
     PointPlaneRegressor,
     fov_focal_px,
     normalize_depth,
-    pcm_loss,
-    pcm_loss_terms,
     pcm_training_pair,
     point_cloud,
     sample_pixels,

@@ -25,12 +25,12 @@ from gp2.evaluation.pcm_eval import (
     with_focal,
 )
 from gp2.geometry import unproject
+from gp2.losses.pcm import pcm_loss
 from gp2.models.pcm import (
     PCM,
     build_pcm,
     fov_focal_px,
     load_pcm,
-    pcm_loss,
     pcm_training_pair,
     sample_voxels,
     voxel_representatives,

@@ -19,7 +19,7 @@ from gp2.engine.optim import MaskedStep, build_optimizer
 from gp2.engine.precision import Precision
 from gp2.engine.trainer import Trainer
 from gp2.errors import TrainingError
-from gp2.losses import build_loss, loss_names
+from gp2.losses import build_loss, depth_loss_names
 from tests.test_losses import make_batch
 from tests.test_trainer import tiny_tree
 
@@ -128,7 +128,7 @@ def test_non_logging_steps_read_nothing_back(
     assert summary["step"] == 10 and summary["num_nonfinite"] == 0
 
 
-@pytest.mark.parametrize("name", loss_names())
+@pytest.mark.parametrize("name", depth_loss_names())
 def test_every_loss_reads_nothing_back_on_a_mixed_batch(monkeypatch, name):
     l, d, m, _ = make_batch(5, b=4, h=16, w=16)
     u = torch.tensor([True, False, False, True])

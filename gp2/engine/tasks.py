@@ -35,15 +35,9 @@ from gp2.evaluation.metrics import DEPTH_METRICS, POINT_METRICS
 from gp2.evaluation.pcm_eval import PCM_EVAL_SEED, evaluate_pcm_on_dataset
 from gp2.evaluation.protocols import get_protocol
 from gp2.losses import build_loss
-from gp2.losses.core import reduce_batch
 from gp2.models import build_model
-from gp2.models.pcm import (
-    FOCAL_LOSS_SPACES,
-    PCM_NAME,
-    build_pcm,
-    pcm_loss_terms,
-    pcm_training_pair,
-)
+from gp2.models.pcm import PCM_NAME, build_pcm, pcm_training_pair
+from gp2.models.pretrained import wants_weights
 from gp2.registry import Registry
 from gp2.structures import Alignment, Batch, TargetKind
 
@@ -153,25 +147,6 @@ class DepthTask(Task):
         return [Alignment.SCALE.value, Alignment.SCALE_SHIFT.value]
 
 
-class PcmLoss:
-    """``(prediction, pair) -> (per-image L1 [B], {"focal_scale": [B], "shift": [B]})``, the
-    PCM loss split into its two terms (``focal_space``: see ``pcm_loss_terms``), with the depth
-    losses' batch reduction."""
-
-    def __init__(self, min_valid: int, focal_space: str = "linear") -> None:
-        self.min_valid = min_valid
-        self.focal_space = focal_space
-
-    def __call__(
-        self, prediction: dict[str, Tensor], pair: dict[str, Tensor]
-    ) -> tuple[Tensor, dict[str, Tensor]]:
-        terms = pcm_loss_terms(prediction, pair, self.focal_space)
-        return terms["focal_scale"] + terms["shift"], terms
-
-    def reduce(self, per_image: Tensor, mask: Tensor) -> Tensor:
-        return reduce_batch(per_image, mask, self.min_valid)
-
-
 @TASKS.register("pcm")
 class PcmTask(Task):
     """The LeReS point-cloud module (``model.name: pcm``, options of ``gp2.models.pcm.PCM``)
@@ -197,9 +172,9 @@ class PcmTask(Task):
                 f"task.name=pcm trains model.name=pcm with loss.name=pcm, got model.name="
                 f"{cfg.model.name!r}, loss.name={cfg.loss.name!r}"
             )
-        if cfg.model.channels_last or cfg.model.pretrained is not None:
+        if cfg.model.channels_last or wants_weights(cfg.model.pretrained):
             raise ConfigError(
-                "the PCM is no image network: set model.channels_last=false, model.pretrained=null"
+                "the PCM is no image network: set model.channels_last=false, model.pretrained=none"
             )
         if cfg.train.image_every:
             raise ConfigError("the pcm task logs no images; set train.image_every=0")
@@ -223,13 +198,12 @@ class PcmTask(Task):
 
     def build_loss(self) -> Any:
         options = dict(self.cfg.loss.options)
-        focal_space = options.pop("focal_space", "linear")
-        if options or focal_space not in FOCAL_LOSS_SPACES:
+        unknown = sorted(set(options) - {"focal_space"})
+        if unknown:
             raise ConfigError(
-                f"loss.options: the pcm loss takes only focal_space "
-                f"({' or '.join(FOCAL_LOSS_SPACES)}), got {capped(self.cfg.loss.options)}"
+                f"loss.options: the pcm loss takes only focal_space, got {capped(unknown)}"
             )
-        return PcmLoss(self.cfg.loss.min_valid, focal_space)
+        return build_loss(PCM_NAME, min_valid=self.cfg.loss.min_valid, **options)
 
     def forward(self, model, loss_fn, batch, image, target, mask, is_uts, autocast):
         intrinsics = _batch_intrinsics(batch).to(target.device)

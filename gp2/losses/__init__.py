@@ -35,6 +35,7 @@ from gp2.losses.core import gp2_loss, reduce_batch, uts_loss, utss_loss
 from gp2.losses.gradient import megadepth_gradient_loss, multiscale_gradient
 from gp2.losses.leres import edge_ranking_loss, ilnr_loss, msgil_loss
 from gp2.losses.midas import midas_gradient_loss, midas_loss, midas_ssi_loss
+from gp2.losses.pcm import pcm_loss, pcm_loss_terms
 from gp2.losses.registered import Loss
 from gp2.losses.silog import silog_loss
 from gp2.registry import LOSSES
@@ -51,14 +52,29 @@ def build_loss(name: str, **kwargs: Any) -> Loss:
     return LOSSES.build(name, **kwargs)
 
 
+# Registered losses that do not take log-depth maps, each with its inputs: the depth losses'
+# contracts (and :func:`depth_loss_names`) leave them out.
+NOT_DEPTH_LOSSES = {
+    "pcm": "a PCM's predicted (focal_scale, shift) against a training pair's, {name: [B]} dicts",
+}
+
+
 def loss_names() -> list[str]:
     """Names accepted by :func:`build_loss`, sorted."""
     return LOSSES.names()
 
 
+def depth_loss_names() -> list[str]:
+    """The losses on ``(log_depth, target, mask, is_uts)`` maps, sorted: every name of
+    :func:`loss_names` but :data:`NOT_DEPTH_LOSSES`."""
+    return [name for name in LOSSES.names() if name not in NOT_DEPTH_LOSSES]
+
+
 __all__ = [
     "Loss",
+    "NOT_DEPTH_LOSSES",
     "build_loss",
+    "depth_loss_names",
     "edge_ranking_loss",
     "gp2_loss",
     "ilnr_loss",
@@ -69,6 +85,8 @@ __all__ = [
     "midas_ssi_loss",
     "msgil_loss",
     "multiscale_gradient",
+    "pcm_loss",
+    "pcm_loss_terms",
     "reduce_batch",
     "silog_loss",
     "uts_loss",

@@ -10,16 +10,18 @@ import pkgutil
 from gp2.models.inference import network_input_size, predict
 from gp2.models.io import describe_mismatch, load_model, save_model, unwrap_model
 from gp2.models.lrn import CRPBlock, DepthModel, LRNDecoder
-from gp2.models.zoo import build_model, model_names
+from gp2.models.zoo import NOT_IMAGE_MODELS, build_model, depth_model_names, model_names
 
 for _module in pkgutil.iter_modules(__path__):
     importlib.import_module(f"{__name__}.{_module.name}")
 
 __all__ = [
+    "NOT_IMAGE_MODELS",
     "CRPBlock",
     "DepthModel",
     "LRNDecoder",
     "build_model",
+    "depth_model_names",
     "describe_mismatch",
     "load_model",
     "model_names",

@@ -158,7 +158,7 @@ class DepthModel(nn.Module):
         self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=persistent)
 
     def forward(self, image: Tensor) -> Tensor:
-        _check_image(image, self.input_multiple)
+        check_image(image, self.input_multiple)
         x = (image - self.mean) / self.std
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
@@ -171,7 +171,7 @@ def input_multiple(model: nn.Module) -> int:
     return int(getattr(model, "input_multiple", DEFAULT_INPUT_MULTIPLE))
 
 
-def _check_image(image: Tensor, multiple: int = DEFAULT_INPUT_MULTIPLE) -> None:
+def check_image(image: Tensor, multiple: int = DEFAULT_INPUT_MULTIPLE) -> None:
     if image.ndim != 4 or image.shape[1] != 3:
         raise ValueError(f"image must be [B,3,H,W] RGB in [0,1], got {tuple(image.shape)}")
     height, width = image.shape[-2:]

@@ -27,10 +27,11 @@ the sparse CNN by a dense point-plane network (no torchsparse, no custom kernels
   them; pixels are kept). With ``normals=True`` each point also carries its surface normal
   (:func:`gp2.geometry.cloud_normals`) and a fourth plane bins the points by it.
 - **Training** (not released officially): :func:`pcm_training_pair` turns a depth map with known
-  intrinsics into inputs with a known focal error and depth shift, :func:`pcm_loss` is the paper's
-  L1 on the recovered factors; ``PCM.forward(depth_norm, focal_px)`` returns both predictions.
-  The trainer runs it as the ``pcm`` task (``gp2.engine.tasks``, ``configs/pcm_synthetic.yaml``);
-  its checkpoints load with :func:`load_pcm`.
+  intrinsics into inputs with a known focal error and depth shift; ``gp2.losses.pcm_loss`` is the
+  paper's L1 on the recovered factors (registered as loss ``pcm``);
+  ``PCM.forward(depth_norm, focal_px)`` returns both predictions. The trainer runs it as the
+  ``pcm`` task (``gp2.engine.tasks``, ``configs/pcm_synthetic.yaml``); its checkpoints load with
+  :func:`load_pcm`.
 """
 
 from __future__ import annotations
@@ -42,9 +43,11 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from gp2.errors import ConfigError
 from gp2.fileio import load_torch_file
 from gp2.geometry import cloud_normals
-from gp2.models.lrn import _check_image
+from gp2.models.lrn import check_image
+from gp2.models.pretrained import wants_weights
 from gp2.models.zoo import build_model
 from gp2.registry import MODELS
 
@@ -413,46 +416,21 @@ def pcm_training_pair(
     }
 
 
-FOCAL_LOSS_SPACES = ("linear", "log")
-
-
-def pcm_loss_terms(
-    prediction: dict[str, Tensor], target: dict[str, Tensor], focal_space: str = "linear"
-) -> dict[str, Tensor]:
-    """Per-sample L1 of each recovered factor, ``{"focal_scale": [B], "shift": [B]}``.
-
-    ``focal_space="linear"`` is the paper's ``|alpha_hat - alpha|``; ``"log"`` is
-    ``|log alpha_hat - log alpha|``, which is the relative focal error to first order
-    (``f_hat / f = alpha / alpha_hat``): the linear L1 weighs a narrow field of view (small
-    ``alpha``) less for the same relative error.
-    """
-    if focal_space not in FOCAL_LOSS_SPACES:
-        raise ValueError(f"focal_space must be one of {FOCAL_LOSS_SPACES}, got {focal_space!r}")
-    alpha_hat, alpha = prediction["focal_scale"].float(), target["focal_scale"].float()
-    if focal_space == "log":
-        alpha_hat, alpha = alpha_hat.log(), alpha.log()
-    return {
-        "focal_scale": (alpha_hat - alpha).abs(),
-        "shift": (prediction["shift"].float() - target["shift"].float()).abs(),
-    }
-
-
-def pcm_loss(
-    prediction: dict[str, Tensor], target: dict[str, Tensor], focal_space: str = "linear"
-) -> Tensor:
-    """Per-sample L1 on both recovered factors, ``[B]`` (the paper's PCM loss by default; see
-    :func:`pcm_loss_terms`)."""
-    terms = pcm_loss_terms(prediction, target, focal_space)
-    return terms["focal_scale"] + terms["shift"]
-
-
 PCM_NAME = "pcm"
 
 
-def build_pcm(**options: Any) -> PCM:
+@MODELS.register(PCM_NAME)
+def build_pcm(pretrained: str | None = None, **options: Any) -> PCM:
     """A :class:`PCM` carrying ``config = {"name": "pcm", **options}``, like a built model, so that
-    the trainer's checkpoints rebuild it (:func:`load_pcm`). Not a ``MODELS`` preset: a PCM maps
-    depth and a focal to two numbers, not an image to log-depth."""
+    the trainer's checkpoints rebuild it (:func:`load_pcm`). Registered as model ``pcm``, though a
+    PCM maps normalised depth and a focal to two numbers, not an image to log-depth: the image
+    contracts exempt it (``gp2.models.NOT_IMAGE_MODELS``). It has no pretrained weights:
+    ``pretrained`` must ask for none."""
+    if wants_weights(pretrained):
+        raise ConfigError(
+            f"model.pretrained={pretrained}: the PCM has no pretrained weights; set "
+            f"model.pretrained=none"
+        )
     pcm = PCM(**options)
     pcm.config = {"name": PCM_NAME, **options}
     return pcm
@@ -512,7 +490,7 @@ class LeReSPCM(nn.Module):
 
     def infer(self, image: Tensor) -> dict[str, Tensor]:
         """``depth``/``log_depth`` ``[B,1,H,W]``, ``focal_px`` ``[B]``, ``shift`` ``[B]``."""
-        _check_image(image)
+        check_image(image)
         depth = self.depth_model(image).exp()
         out = self.pcm.recover(depth, self.fov_deg, self.max_shift)
         out["log_depth"] = torch.log(out["depth"].clamp_min(MIN_SHIFTED_DEPTH))

@@ -98,9 +98,22 @@ def _loaded_weights(model: nn.Module) -> dict[str, str] | None:
     return infos[0] if infos else None
 
 
+# Registered models that do not map an image to log-depth, each with what it maps: the image
+# contracts (and :func:`depth_model_names`) leave them out.
+NOT_IMAGE_MODELS = {
+    "pcm": "normalised depth and a focal length (px) to (focal_scale, shift): gp2.models.pcm",
+}
+
+
 def model_names() -> list[str]:
     """Every registered model name, sorted."""
     return MODELS.names()
+
+
+def depth_model_names() -> list[str]:
+    """The models that map an image ``[B,3,H,W]`` to log-depth, sorted: every name of
+    :func:`model_names` but :data:`NOT_IMAGE_MODELS`."""
+    return [name for name in MODELS.names() if name not in NOT_IMAGE_MODELS]
 
 
 def _create_lrn(
