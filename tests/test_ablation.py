@@ -78,12 +78,14 @@ def _claims(results, ratios=(0.2, 1.0)):
 
 
 BASE = {
-    "gp2_r0.2": _cell(delta1_err=[0.10, 0.11, 0.12], structure_delta1_err=[0.06, 0.07, 0.065],
+    "gp2_r0.2": _cell(scale_delta1_err=[0.10, 0.11, 0.12],
+                      scale_shift_delta1_err=[0.06, 0.07, 0.065],
                       shift_cost=[0.02, 0.03, 0.025], power_delta1_err=[0.06, 0.07, 0.08],
                       log_slope=[0.95, 0.9, 1.0]),
-    "uts_only_r0.2": _cell(delta1_err=[0.13, 0.15, 0.14]),
-    "uts_only_r1": _cell(delta1_err=[0.09, 0.096, 0.097], shift_cost=[0.02, 0.02, 0.02]),
-    "utss_only": _cell(delta1_err=[0.40, 0.38, 0.39], structure_delta1_err=[0.065, 0.06, 0.07],
+    "uts_only_r0.2": _cell(scale_delta1_err=[0.13, 0.15, 0.14]),
+    "uts_only_r1": _cell(scale_delta1_err=[0.09, 0.096, 0.097], shift_cost=[0.02, 0.02, 0.02]),
+    "utss_only": _cell(scale_delta1_err=[0.40, 0.38, 0.39],
+                       scale_shift_delta1_err=[0.065, 0.06, 0.07],
                        shift_cost=[0.1, 0.1, 0.1], power_delta1_err=[0.06, 0.05, 0.07],
                        log_slope=[1.5, 1.4, 1.45]),
 }  # fmt: skip
@@ -123,7 +125,7 @@ def test_each_claim_passes_and_fails_on_its_threshold():
 
 def test_a_consistent_but_small_difference_is_not_a_win_with_three_seeds():
     # GP² lower on every seed, but by 0.02, 0.001, 0.03: t = -2.0, p = 0.18 (df 2).
-    results = dict(BASE, **{"uts_only_r0.2": _cell(delta1_err=[0.12, 0.111, 0.15])})
+    results = dict(BASE, **{"uts_only_r0.2": _cell(scale_delta1_err=[0.12, 0.111, 0.15])})
     claim = _claims(results)["GP² beats UTS-only at every UTS ratio below 1.0"]
     assert not claim["passed"] and claim["tests"][0]["p"] > 0.05
 
@@ -178,10 +180,10 @@ def test_ablation_end_to_end_on_a_tiny_budget(tmp_path):
     }
     for run in report["cells"].values():
         assert run["steps"] == 2 and run["seeds"] == [0, 1]
-        delta = run["metrics"]["all"]["delta1_err"]
+        delta = run["metrics"]["all"]["scale_delta1_err"]
         assert delta["n"] == 2 and math.isfinite(delta["mean"]) and len(delta["values"]) == 2
     # Different seeds train different models: their scores differ.
-    assert len(set(report["cells"]["gp2_r1"]["metrics"]["all"]["delta1_err"]["values"])) == 2
+    assert len(set(report["cells"]["gp2_r1"]["metrics"]["all"]["scale_delta1_err"]["values"])) == 2
     figure = cv2.imread(str(out / "uts_ratio.png"))
     assert figure is not None and figure.shape[0] > 100
     assert (out / "pointclouds" / "scene0_pointclouds.png").is_file()
@@ -216,8 +218,8 @@ def test_ablation_runs_on_nyu_raw_with_the_nyu_test_split(tmp_path):
     report = json.loads((out / "results.json").read_text())
     assert report["primary_test_set"] == "all"
     nyu = report["cells"]["gp2_r0.5"]["metrics"]["nyu"]
-    assert nyu["delta1_err"]["n"] == 1 and math.isfinite(nyu["delta1_err"]["mean"])
-    assert nyu["planarity"]["mean"] is None  # NYU has no plane ids
+    assert nyu["scale_delta1_err"]["n"] == 1 and math.isfinite(nyu["scale_delta1_err"]["mean"])
+    assert nyu["scale_planarity"]["mean"] is None  # NYU has no plane ids
 
 
 def test_the_planarity_row_scores_the_scale_aligned_prediction_on_true_planes():

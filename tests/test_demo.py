@@ -74,7 +74,7 @@ def test_three_runs_in_parallel_equal_sequential_runs_and_the_json_holds_the_sea
         assert list(parallel[label]["test_metrics"]) == ["test:tiny"]
         assert parallel[label]["test_metrics"]["test:tiny"]["num_samples"] == 4
     record = json.loads((tmp_path / "par" / "demo_results.json").read_text())
-    keys = {"scale_delta1_err", "scale_shift_delta1_err", "shift_cost", "right_angle_err_deg"}
+    keys = {"scale_delta1_err", "scale_shift_delta1_err", "shift_cost", "scale_right_angle_err_deg"}
     assert set(record["runs"]) == {"gp2", "utss_only", "uts_only"}
     assert all(set(row) == keys | {"seconds"} and row["seconds"] > 0
                for row in record["runs"].values())  # fmt: skip
@@ -121,7 +121,7 @@ def _table(gp2=(0.1, 0.05, 0.1), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1)):
     def row(values):
         delta, affine, shift = values
         return dict(scale_delta1_err=delta, scale_shift_delta1_err=affine, shift_cost=shift,
-                    right_angle_err_deg=1.0, seconds=1.0)  # fmt: skip
+                    scale_right_angle_err_deg=1.0, seconds=1.0)  # fmt: skip
 
     return {"gp2": row(gp2), "utss_only": row(utss), "uts_only": row(uts)}
 

@@ -34,7 +34,7 @@ def test_fill_tables_replaces_only_the_marked_body(tmp_path):
     (tmp_path / "demo.json").write_text(
         json.dumps({"runs": {"gp2": dict.fromkeys(
             ("scale_delta1_err", "scale_shift_delta1_err", "shift_cost",
-             "right_angle_err_deg", "seconds"), 0.5)}})
+             "scale_right_angle_err_deg", "seconds"), 0.5)}})
     )  # fmt: skip
     text = "before\n<!-- table:demo -->\nstale\n<!-- /table:demo -->\nafter\n"
     filled = fill_tables(text, tmp_path)

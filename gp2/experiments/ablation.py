@@ -12,6 +12,7 @@ import functools
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +50,21 @@ BASE_CONFIG = "ablation_synthetic_uts_ratio"
 # Two-sided p below which a paired difference counts as a "beats" or an "improves".
 SIGNIFICANCE = 0.05
 CLAIM = "ablation"  # its record in docs/results/sealed_splits.json
-# point_rel is left out: with the true intrinsics it equals rel exactly.
-REPORTED = ("delta1_err", "rel", "point_rmse", "planarity", "normal_err_deg")
+# Per-image columns summarised per cell, under their own names (scale_*: scale-only alignment,
+# scale_shift_*: scale and shift in disparity). point_rel is left out: with the true intrinsics
+# it equals rel exactly.
+REPORTED = (
+    "scale_delta1_err", "scale_rel", "scale_point_rmse", "scale_planarity",
+    "scale_normal_err_deg", "scale_shift_delta1_err", "shift_cost", "scale_right_angle_err_deg",
+    "log_slope", "power_delta1_err",
+)  # fmt: skip
+# The names ablation results used before they took the columns' own names.
+LEGACY_SUMMARY_KEYS = {
+    "delta1_err": "scale_delta1_err", "rel": "scale_rel", "point_rmse": "scale_point_rmse",
+    "planarity": "scale_planarity", "normal_err_deg": "scale_normal_err_deg",
+    "scale_shift_delta1_err": "scale_shift_delta1_err",
+    "right_angle_err_deg": "scale_right_angle_err_deg",
+}  # fmt: skip
 # Training scenes the layout prior (the per-pixel mean log depth) is fitted on.
 PRIOR_SCENES = 1000
 # Summarised by their median over images too (the slope of a nearly flat room is noisy).
@@ -215,19 +229,13 @@ def _kept(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, float | None]:
-    """Mean of each reported metric over the scored images: the scale-only ones, and
-    ``structure_delta1_err`` (delta1 after scale and shift in disparity), whose gap to
-    ``delta1_err`` is what the unknown disparity shift costs."""
-    columns = {metric: f"{Alignment.SCALE.value}_{metric}" for metric in REPORTED}
-    columns["structure_delta1_err"] = f"{Alignment.SCALE_SHIFT.value}_delta1_err"
-    columns["shift_cost"] = "shift_cost"
-    columns["right_angle_err_deg"] = "scale_right_angle_err_deg"
-    columns["log_slope"] = "log_slope"
-    columns["power_delta1_err"] = "power_delta1_err"
+    """Each :data:`REPORTED` column over the scored images, under its own name: the mean, or
+    the median for the median columns; ``scale_shift_delta1_err - scale_delta1_err`` is what
+    the unknown disparity shift costs."""
     summary = {}
-    for name, column in columns.items():
-        pairs = [(r[column], r["num_valid"]) for r in rows if r.get(column) is not None]
-        if column in MEDIAN_COLUMNS or column in MEDIAN_EXTRA:
+    for name in REPORTED:
+        pairs = [(r[name], r["num_valid"]) for r in rows if r.get(name) is not None]
+        if name in MEDIAN_COLUMNS or name in MEDIAN_EXTRA:
             scored = [v for v, n in pairs if n > MIN_VALID_PIXELS]
             summary[name] = float(np.median(scored)) if scored else None
         else:
@@ -281,6 +289,22 @@ def prior_baselines(data: Data, budget: Budget, num_fit: int = PRIOR_SCENES) -> 
     }
 
 
+def renamed_legacy_keys(metrics: dict[str, dict], source: Path) -> dict[str, dict]:
+    """``{test set: {name: value}}`` with the names of :data:`LEGACY_SUMMARY_KEYS` replaced by
+    the columns' own, warning once per file that holds any."""
+    renamed = {
+        split: {LEGACY_SUMMARY_KEYS.get(k, k): v for k, v in values.items()}
+        for split, values in metrics.items()
+    }
+    if renamed != metrics:
+        warnings.warn(
+            f"{source}: old ablation metric names (delta1_err, structure_delta1_err, ...) read as "
+            f"scale_delta1_err, scale_shift_delta1_err, ...; rerun to rewrite it",
+            stacklevel=2,
+        )
+    return renamed
+
+
 def train_and_score(
     spec: RunSpec,
     cfg: Config,
@@ -294,6 +318,7 @@ def train_and_score(
     result_path = run_dir / "result.json"
     if result_path.is_file():
         result = json.loads(result_path.read_text())
+        result["metrics"] = renamed_legacy_keys(result["metrics"], result_path)
         if rescore:
             result["metrics"] = evaluate_run(run_dir, test_sets, short_side)
             result.setdefault("scored_utc", []).append(utc_now())
@@ -405,7 +430,7 @@ def seed_stats(values: list[float | None]) -> dict[str, Any]:
 # --- the paper's claims --------------------------------------------------------------------
 
 
-def _stat(results: dict[str, dict], name: str, split: str, metric: str = "delta1_err"):
+def _stat(results: dict[str, dict], name: str, split: str, metric: str = "scale_delta1_err"):
     """``(mean, standard error of the mean)`` of ``metric`` over a cell's seeds (NaN if absent)."""
     stats = results.get(name, {}).get("metrics", {}).get(split, {}).get(metric) or {}
     if stats.get("mean") is None:
@@ -414,7 +439,7 @@ def _stat(results: dict[str, dict], name: str, split: str, metric: str = "delta1
 
 
 def paired(
-    results: dict[str, dict], first: str, second: str, split: str, metric: str = "delta1_err"
+    results: dict[str, dict], first: str, second: str, split: str, metric: str = "scale_delta1_err"
 ) -> dict[str, Any] | None:
     """The paired t test of ``first - second`` over the training seeds both cells have (a seed
     fixes initialisation and sampling, so the cells of one seed are paired), on ``metric`` of
@@ -446,7 +471,9 @@ def _lower(test: dict[str, Any] | None) -> bool:
     return test is not None and test["mean"] < 0 and test["p"] < SIGNIFICANCE
 
 
-def _mean(results: dict[str, dict], name: str, split: str, metric: str = "delta1_err") -> float:
+def _mean(
+    results: dict[str, dict], name: str, split: str, metric: str = "scale_delta1_err"
+) -> float:
     return _stat(results, name, split, metric)[0]
 
 
@@ -471,13 +498,13 @@ def claim_checks(
         "GP² at 20 % UTS beats UTSS-only (scale-only delta1, paired p < 0.05)",
         _lower(test), f"{m('gp2_r0.2'):.4f} vs {m('utss_only'):.4f}", [test],
     ))  # fmt: skip
-    test = t("gp2_r0.2", "utss_only", metric="structure_delta1_err")
+    test = t("gp2_r0.2", "utss_only", metric="scale_shift_delta1_err")
     checks.append((
         "GP² at 20 % UTS and UTSS-only learn the same structure (scale_shift delta1: no paired "
         "difference at p < 0.05; with 3 seeds, weak evidence of equality)",
         test is not None and not test["p"] < SIGNIFICANCE,
-        f"{m('gp2_r0.2', metric='structure_delta1_err'):.4f} vs "
-        f"{m('utss_only', metric='structure_delta1_err'):.4f}", [test],
+        f"{m('gp2_r0.2', metric='scale_shift_delta1_err'):.4f} vs "
+        f"{m('utss_only', metric='scale_shift_delta1_err'):.4f}", [test],
     ))  # fmt: skip
     gs, us, rs = (m(n, metric="shift_cost") for n in ("gp2_r0.2", "utss_only", "uts_only_r1"))
     checks.append((
@@ -742,7 +769,7 @@ def format_report(
 ) -> str:
     """The results table (mean ± std over seeds, every test set), the image-free baselines
     and the PASS/FAIL lines."""
-    shown = (*REPORTED, "structure_delta1_err", "shift_cost", "right_angle_err_deg")
+    shown = REPORTED[:8]  # the geometry columns; the power-law ones are in the claims
     lines = [f"{'run':<16}{'test set':<10}" + "".join(f"{m[:18]:>19}" for m in shown)]
     for name, result in results.items():
         for set_name, metrics in result["metrics"].items():

@@ -48,7 +48,7 @@ RESULT_KEYS = {
     "scale_delta1_err": (Alignment.SCALE.value, "delta1_err"),
     "scale_shift_delta1_err": (Alignment.SCALE_SHIFT.value, "delta1_err"),
     "shift_cost": ("extra", "shift_cost"),
-    "right_angle_err_deg": ("extra", "scale_right_angle_err_deg"),
+    "scale_right_angle_err_deg": ("extra", "scale_right_angle_err_deg"),
 }
 
 
@@ -269,7 +269,7 @@ def _table_metrics(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def demo_results(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """``{run: {scale_delta1_err, scale_shift_delta1_err, shift_cost, right_angle_err_deg,
+    """``{run: {scale_delta1_err, scale_shift_delta1_err, shift_cost, scale_right_angle_err_deg,
     seconds}}`` on the sealed test split when it was scored, else on the first eval set (the
     ``runs`` of ``demo_results.json``)."""
     out = {}

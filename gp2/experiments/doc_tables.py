@@ -44,7 +44,7 @@ DEMO_COLUMNS = (
     ("scale_delta1_err", "scale-only δ1.25 err"),
     ("scale_shift_delta1_err", "scale+shift δ1.25 err"),
     ("shift_cost", "shift cost (median)"),
-    ("right_angle_err_deg", "right-angle err (°)"),
+    ("scale_right_angle_err_deg", "right-angle err (°)"),
     ("seconds", "wall time (s)"),
 )
 
