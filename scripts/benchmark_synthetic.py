@@ -32,9 +32,11 @@ def measure(step: Callable[[int], object], seconds: float) -> tuple[float, float
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--seconds", type=float, default=3.0, help="per measurement")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[128, 384])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[128, 384], help="scene sizes (px)")
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
     rows = []

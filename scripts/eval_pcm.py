@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from gp2.cli import run
-from gp2.experiments.pcm_report import held_out_scenes, pcm_report, report_lines
+from gp2.experiments.pcm_report import held_out_scenes, pcm_report, report_lines, scored_before
 from gp2.experiments.sealed import DEVELOPMENT_SPLIT, SEALED_SPLIT
 from gp2.fileio import write_json
 
@@ -76,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     out = pcm_report(
         args.runs, args.headline, args.split, scenes, [tuple(p) for p in args.compare],
         batch_size=args.batch_size, fit_samples=args.fit_scenes,
+        scored_before=scored_before(args.out),
     )  # fmt: skip
     out = {"command": shlex.join(["python", "scripts/eval_pcm.py", *(argv or sys.argv[1:])]),
            **out}  # fmt: skip

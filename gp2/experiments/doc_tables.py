@@ -173,6 +173,8 @@ def frontier_table(results_dir: Path) -> str:
 
 PCM_ROWS = (
     ("pcm", "PCM trained here: recovered focal and shift"),
+    ("best_constant_focal", "best constant focal of the training scenes (the PCM's shift)"),
+    ("constant_focal_and_shift", "best constant focal and shift of the training scenes"),
     ("fixed_60deg", "fixed 60° vertical FOV (the PCM's shift)"),
     ("true_intrinsics", "true intrinsics (the PCM's shift)"),
     ("no_recovery", "no recovery: 60°, no shift correction"),
@@ -198,22 +200,27 @@ def pcm_table(results_dir: Path) -> str:
     leres = result["published"]["leres"]
     rows.append([f"LeReS, published ({leres['source']})", leres["value"] or "–", "–", "–"])
     table = markdown_table(["row"] + [title for _, title in PCM_METRIC_COLUMNS], rows)
-    focal, rmse = result["focal_rel_err"], result["point_rmse"]
-    ratio = focal["fixed_60deg"] / focal["pcm"]
-    to_true = abs(rmse["pcm"] - rmse["true_intrinsics"])
-    to_guess = abs(rmse["pcm"] - rmse["fixed_60deg"])
-    checks = [
-        f"- focal error, fixed 60° / PCM = {ratio:.2f}× (target ≥ 2×): "
-        f"{'PASS' if ratio >= 2 else 'FAIL'}",
-        f"- point RMSE with the recovered focal is {to_true:.3f} from the true intrinsics' and "
-        f"{to_guess:.3f} from the 60° guess's (target: closer to the true intrinsics): "
-        f"{'PASS' if to_true < to_guess else 'FAIL'}",
-    ]
+    checks = [f"- {'PASS' if c['passed'] else 'FAIL'}: {c['check']}" for c in result["checks"]]
+    for comparison in result["comparisons"]:
+        a, b = comparison["compared"]
+        diff = comparison["focal_rel_err_diff"]
+        checks.append(
+            f"- focal error {a} − {b} = {fmt(diff['mean'], 4)} (paired over {diff['n']} scenes: "
+            f"t({diff['df']}) = {fmt(diff['t'], 2)}, p = {diff['p']:.2g})"
+        )
     scenes = result["scenes"]
+    sealed = result.get("sealed")
+    split = (
+        f"sealed split {', '.join(sealed['splits'])}, seed {scenes['seed']}, first scored "
+        f"{sealed['first_scored_utc']}, recipe frozen at {sealed['frozen_commit'][:10]}"
+        if sealed
+        else f"{scenes['split']} split"
+    )
+    constant = result["constant_baseline"]["fitted_on"]
     note = (
-        f"{scenes['num']} held-out scenes ({scenes['split']} split, {scenes['size'][0]}×"
-        f"{scenes['size'][1]} px), mean ± std over scenes; `{result['command']}`, "
-        f"{result['date']}. LeReS: {leres['note']}."
+        f"{scenes['num']} held-out scenes ({split}; {scenes['size'][0]}×{scenes['size'][1]} px), "
+        f"mean ± std over scenes; the constants fitted on {constant['num']} {constant['split']} "
+        f"scenes; `{result['command']}`, {result['date']}. LeReS: {leres['note']}."
     )
     return "\n".join([table.rstrip("\n"), "", *checks, "", note])
 
@@ -243,18 +250,29 @@ def _pcm_runs_table(result: Mapping[str, Any]) -> str:
     for comparison in result["comparisons"]:
         a, b = comparison["compared"]
         diff = comparison["focal_rel_err_diff"]
-        verdict = "beyond" if diff["significant"] else "within"
+        stats = (
+            f"t({diff['df']}) = {fmt(diff['t'], 2)}, p = {diff['p']:.2g}"
+            if "t" in diff
+            else f"± {fmt(diff['se'], 4)}, ± 1 standard error"
+        )
         notes.append(
-            f"- focal error {a} − {b} = {fmt(diff['mean'], 4)} ± {fmt(diff['se'], 4)} (paired "
-            f"over the same {diff['n']} scenes, ± 1 standard error; {verdict} 2 standard errors)"
+            f"- focal error {a} − {b} = {fmt(diff['mean'], 4)} (paired over the same "
+            f"{diff['n']} scenes; {stats})"
         )
     return "\n".join([markdown_table(header, rows).rstrip("\n"), "", *notes])
 
 
 @TABLES.register("pcm_runs")
 def pcm_runs_table(results_dir: Path) -> str:
-    """The PCMs behind the headline (``pcm.json``): what each lever does, trained alike."""
+    """The headline PCM (``pcm.json``): its settings and its scores on the sealed split."""
     return _pcm_runs_table(load_results(results_dir, "pcm.json"))
+
+
+@TABLES.register("pcm_levers_dev")
+def pcm_levers_dev_table(results_dir: Path) -> str:
+    """The design rounds (``pcm_levers_dev.json``): what each lever did, scored during
+    development on the earlier test scenes (base seed 0), which are development scenes now."""
+    return _pcm_runs_table(load_results(results_dir, "pcm_levers_dev.json"))
 
 
 @TABLES.register("pcm_val")

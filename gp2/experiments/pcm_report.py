@@ -11,6 +11,7 @@ file), never picked by its score. Comparisons are paired over the same scenes (t
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,15 @@ def held_out_scenes(split: str, num: int, size: tuple[int, int], seed: int) -> t
     return dataset, {"dataset": "synthetic", "split": split, **options}
 
 
+def scored_before(path: Path) -> list[str]:
+    """When the sealed split was scored before, as a results file at ``path`` records it (a
+    rescore keeps the split's first scoring time)."""
+    if not Path(path).is_file():
+        return []
+    first = (json.loads(Path(path).read_text()).get("sealed") or {}).get("first_scored_utc")
+    return [first] if first else []
+
+
 def run_record(path: str | Path) -> dict[str, Any]:
     """What a PCM checkpoint says about its training: steps, settings, wall time (seconds from
     the run's ``config.yaml`` to the checkpoint)."""
@@ -77,8 +87,15 @@ def run_record(path: str | Path) -> dict[str, Any]:
     state = load_torch_file(path, "PCM checkpoint")
     state = state if isinstance(state, dict) else {}
     config = state.get("config", {})
-    config_file = path.parent / "config.yaml"
-    wall = path.stat().st_mtime - config_file.stat().st_mtime if config_file.is_file() else None
+    # The trainer's own wall time when its results file is there; else from file times.
+    results, config_file = path.parent / "results.json", path.parent / "config.yaml"
+    if results.is_file():
+        wall, note = json.loads(results.read_text()).get("seconds"), "the trainer's wall time"
+    elif config_file.is_file():
+        wall = path.stat().st_mtime - config_file.stat().st_mtime
+        note = "config.yaml written (start) to the checkpoint written (end)"
+    else:
+        wall, note = None, None
     return {
         "checkpoint": str(path),
         "steps": state.get("trainer", {}).get("step"),
@@ -89,7 +106,7 @@ def run_record(path: str | Path) -> dict[str, Any]:
         "batch_size": config.get("train", {}).get("batch_size"),
         "optim": config.get("optim"),
         "train_wall_s": None if wall is None else round(wall, 1),
-        "train_wall_note": "config.yaml written (start) to the checkpoint written (end)",
+        "train_wall_note": note,
     }
 
 
@@ -160,6 +177,7 @@ def pcm_report(
     compare: list[tuple[str, str]],
     batch_size: int = 16,
     fit_samples: int | None = None,
+    scored_before: list[str] = (),
 ) -> dict[str, Any]:
     """Score every run on ``scenes`` (:func:`held_out_scenes`) beside the constant baseline of
     the headline's training scenes; the JSON ``eval_pcm.py`` writes."""
@@ -206,7 +224,7 @@ def pcm_report(
     }
     out["checks"] = target_checks(out)
     if split == SEALED_SPLIT:
-        out["sealed"] = provenance(CLAIM, [scored_utc])
+        out["sealed"] = provenance(CLAIM, [*scored_before, scored_utc])
     out.update(machine=machine(), loadavg_at_end=loadavg(), date=utc_now(),
                wall_time_s=round(time.perf_counter() - start, 1))  # fmt: skip
     return out
