@@ -158,8 +158,11 @@ def rehearse(config: str, runner: CommandRunner, data: Path, env: dict, out: Pat
     first = step("train", train)
     if first.returncode:
         return problems
-    if "finished at step" not in first.stdout and "steps" not in first.stdout:
-        problems.append(("train summary", first.describe()))
+    _, demo = load_experiment(config)
+    # The demo prints its comparison table (a row per run); any other config its run summary.
+    summary_line = "run " if demo is not None else f"finished at step {STEPS} of {STEPS}"
+    if summary_line not in first.stdout:
+        problems.append(("train summary", f"no {summary_line!r} line\n{first.describe()}"))
     before = (run_dir / "config.yaml").read_bytes()
     step("train again", train, lambda r: r.returncode == 0 and "already finished" in r.stdout)
     if (run_dir / "config.yaml").read_bytes() != before:
