@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from gp2.bench.preprocess import item_means, schedule, slot_shares
+from gp2.bench.preprocess import preprocess_scaling_run, schedule, shape_row, slot_shares
 from gp2.bench.preprocess_runs import TimedWork, timeline
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,14 +55,39 @@ def test_the_breakdown_rebuilds_the_idle_share_from_the_two_worker_runs():
     assert shares == pytest.approx({"idle": 0.1, "tail": 0.05, "first": 0.025, "gap_s": 0.05})
 
 
-@pytest.mark.parametrize("name", ["preprocess_scaling.json", "preprocess_scaling_repeat.json"])
-def test_the_committed_runs_timelines_rebuild_their_measured_ratio(name):
-    # wall = (time in items + slot time in no item) / workers, so the items' CPU, the CPU they
-    # got per wall second and the idle shares must give back the ratio of the wall clocks.
-    result = json.loads((ROOT / "docs" / "results" / name).read_text())
-    for shape in result["shapes"]:
-        runs = shape["runs"]
-        (cpu1, got1), (cpu2, got2) = item_means(runs, 1), item_means(runs, 2)
-        idle = [slot_shares(runs, workers)["idle"] for workers in (1, 2)]
-        rebuilt = 2 * cpu1 / cpu2 * got2 / got1 * (1 - idle[1]) / (1 - idle[0])
-        assert rebuilt == pytest.approx(shape["ratio_2_vs_1"], rel=2e-3), shape["shape"]
+def timed_run(folder: Path, workers: int, end: float, items: dict[str, list[tuple]]) -> dict:
+    """A run as the benchmark records it, from per-process item lines written to ``folder``."""
+    folder.mkdir()
+    for process, lines in items.items():
+        (folder / f"{process}.txt").write_text("".join(f"{a} {b} {c}\n" for a, b, c in lines))
+    frames = sum(len(lines) for lines in items.values())
+    cpu = sum(c for lines in items.values() for _, _, c in lines)
+    return {"workers": workers, "cv_threads": 1, "pool": True, "frames": frames, "seconds": end,
+            "frames_per_s": frames / end, "cpu_s": cpu, "others_cpu_s": 0.0,
+            **timeline(folder, 0.0, end, workers)}  # fmt: skip
+
+
+def test_the_breakdown_gives_back_a_known_scaling_and_each_of_its_factors(tmp_path):
+    # 1 worker: 3 items of 2.0 s wall and 1.9 s CPU from 0.5 s on, 0.1 s apart, done at 7 s.
+    # 2 workers: 3 items each of 2.4 s wall and 2.2 s CPU (slower beside the other, and robbed
+    # of CPU), from 0.5 and 0.6 s on, done at 8 s: 6 / 8 against 3 / 7 frames/s is 1.75x.
+    one = timed_run(tmp_path / "one", 1, 7.0, {"1": [(0.5, 2.5, 1.9), (2.6, 4.6, 1.9),
+                                                     (4.7, 6.7, 1.9)]})  # fmt: skip
+    a = [(0.5, 2.9, 2.2), (3.0, 5.4, 2.2), (5.5, 7.9, 2.2)]
+    b = [(0.6, 3.0, 2.2), (3.1, 5.5, 2.2), (5.6, 8.0, 2.2)]
+    two = timed_run(tmp_path / "two", 2, 8.0, {"1": a, "2": b})
+    reference = {**one, "pool": False, "cv_threads": 2}
+    kernel = {"ratio_2_vs_1": 2.0, "cpu_s_per_call": [1.0, 1.0], "round_ratios": [2.0]}
+    row = shape_row("holopix50k", [one, two, reference], kernel)
+    assert row["ratio_2_vs_1"] == 1.75 and row["round_ratios"] == [1.75]
+    result = {"machine": {"cpu_count": 2, "cpu": "CPU", "opencv": "5"}, "command": "bench",
+              "date": "2026-01-01T00:00:00+00:00", "loadavg_before": None, "per_worker": 3,
+              "rounds": 1, "compute_ceiling": {"ratio_2_vs_1": 2.0}, "shapes": [row]}  # fmt: skip
+    (tmp_path / "run.json").write_text(json.dumps(result))
+    breakdown = preprocess_scaling_run(tmp_path, "run.json").splitlines()[-1]
+    # CPU per item 1.9 -> 2.2 s; CPU per wall s 0.95 -> 2.2 / 2.4; no item 1 of 7 -> 1.6 of 16 s;
+    # tail 0.1 of 16 s; the first wait 2 x 0.5 of 16 s; gaps (1.6 - 0.1 - 1.0) / 6 items.
+    assert breakdown == (
+        "| holopix50k | 1.90 → 2.20 | 0.950 → 0.917 | 14.3 → 10.0 % | 0.6 % | 6.2 % | 83 ms "
+        "| 1.75× | 1.75× |"
+    )
