@@ -12,8 +12,6 @@ import pytest
 from gp2.bench.preprocess import preprocess_scaling_run, schedule, shape_row, slot_shares
 from gp2.bench.preprocess_runs import TimedWork, timeline
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def test_the_schedule_alternates_one_and_two_workers_abba_then_the_reference():
     one, two, reference = (1, 1), (2, 1), (1, None)
