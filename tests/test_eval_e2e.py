@@ -23,6 +23,7 @@ from gp2.evaluation import (
     run_evaluation,
 )
 from gp2.evaluation.pointcloud import read_ply
+from gp2.evaluation.protocols import GroundTruth, get_protocol
 from gp2.evaluation.report import read_summary, results_table
 from gp2.models import build_model, load_model, save_model
 from gp2.models.io import load_eval_model
@@ -88,17 +89,44 @@ def _datasets(out):
     return json.loads((Path(out) / "summary.json").read_text())["datasets"]
 
 
-def test_checkpoint_run_writes_summary_csv_and_table(world):
+def scale_aligned_metrics(log_depth, depth_m, mask, protocol) -> tuple[int, float, float]:
+    """Valid pixels, delta1 error and rel of a log-depth map against the GT, written from
+    docs/design.md §6 with numpy alone: the protocol's crop and depth range, exp(l + t) with t
+    the lower median of log d* - l, then the share of max(d/d*, d*/d) >= 1.25 and |d - d*| / d*."""
+    crop = protocol.border_crop
+    if crop and log_depth.shape != depth_m.shape:
+        depth_m, mask = depth_m[crop:-crop, crop:-crop], mask[crop:-crop, crop:-crop]
+    valid = mask & (depth_m > protocol.min_depth) & (depth_m < protocol.depth_cap)
+    log_pred, truth = log_depth[valid].astype(np.float64), depth_m[valid].astype(np.float64)
+    residual = np.sort(np.log(truth) - log_pred)
+    aligned = np.exp(log_pred + residual[(residual.size - 1) // 2])
+    delta1 = np.mean(np.maximum(aligned / truth, truth / aligned) >= 1.25)
+    return int(valid.sum()), float(delta1), float(np.mean(np.abs(aligned - truth) / truth))
+
+
+def test_checkpoint_run_scores_each_sample_as_the_protocol_says_and_averages_the_rows(world):
     summary = _datasets(world["out"])
     assert sorted(summary) == sorted(DATASETS)
     for name, result in summary.items():
-        assert result["num_samples"] == 2, name
-        for alignment in ("scale", "scale_shift"):
-            assert set(DEPTH_METRICS) <= set(result[alignment]), name
-            assert 0 <= result[alignment]["delta1_err"] <= 1
-            assert result[alignment]["rel"] > 0  # an untrained model is not perfect
         rows = _csv(world["out"] / f"{name}.csv")
-        assert [r["id"] for r in rows] == world["truths"][name]["ids"]
+        assert result["num_samples"] == 2, name
+        assert [r["id"] for r in rows] == world["truths"][name]["ids"], name
+        for alignment in ("scale", "scale_shift"):
+            for metric in DEPTH_METRICS:
+                column = [float(r[f"{alignment}_{metric}"]) for r in rows]
+                assert result[alignment][metric] == pytest.approx(np.mean(column), rel=1e-9)
+        protocol = get_protocol(name)
+        if protocol.ground_truth is GroundTruth.ORDINAL:
+            continue
+        truth = world["truths"][name]
+        for row in rows:  # what was scored, as --save-predictions wrote it
+            log_depth = np.load(world["base"] / "pred" / name / f"{row['id']}.npz")["prediction"]
+            valid, delta1, rel = scale_aligned_metrics(
+                log_depth, truth["depth_m"][row["id"]], truth["mask"][row["id"]], protocol
+            )
+            assert int(row["num_valid"]) == valid, name
+            assert float(row["scale_delta1_err"]) == pytest.approx(delta1, abs=1e-6), name
+            assert float(row["scale_rel"]) == pytest.approx(rel, rel=1e-5), name
         # fixtures hold 2 samples, not the whole split; synthetic is generated in full
         assert ("partial" in result) == (name != "synthetic"), name
     for name in ("stanford2d3ds", "synthetic"):
@@ -204,7 +232,7 @@ def test_compare_ranks_methods_like_table_1(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["stanford2d3ds", "eth3d"])  # eth3d: a 4x larger image
-def test_visualize_writes_panels_and_point_clouds(world, tmp_path, name):
+def test_visualize_writes_panels_and_point_clouds_where_there_are_intrinsics(world, tmp_path, name):
     truth = world["truths"][name]
     done = run_script(
         "visualize", "--dataset", name, "--root", truth["root"], "--num", "1", "--out", tmp_path,
@@ -213,12 +241,23 @@ def test_visualize_writes_panels_and_point_clouds(world, tmp_path, name):
     assert done.returncode == 0, done.stderr
     sample_id = truth["ids"][0]
     panels = cv2.imread(str(tmp_path / name / f"{sample_id}.png"))
-    height, width = truth["depth_m"][sample_id].shape
-    assert panels.shape == (height, 4 * width + 3 * 4, 3)  # the image drawn on the GT's grid
-    if truth["intrinsics"][sample_id] is None:
+    depth, mask = truth["depth_m"][sample_id], truth["mask"][sample_id]
+    assert panels.shape == (depth.shape[0], 4 * depth.shape[1] + 3 * 4, 3)  # drawn on the GT grid
+    k = truth["intrinsics"][sample_id]
+    clouds = sorted(p.name for p in (tmp_path / name).glob("*.ply"))
+    if k is None:  # the fixture's ETH3D samples carry no camera: no cloud can be unprojected
+        assert name == "eth3d" and clouds == []
         return
-    points, colors = read_ply(tmp_path / name / f"{sample_id}_gt.ply")
-    assert len(points) == int(truth["mask"][sample_id].sum()) == len(colors)
+    assert clouds == [f"{sample_id}_gt.ply", f"{sample_id}_pred.ply"]
+    gt, colors = read_ply(tmp_path / name / f"{sample_id}_gt.ply")
+    pred, _ = read_ply(tmp_path / name / f"{sample_id}_pred.ply")
+    rows, cols = np.nonzero(mask)  # row-major, as the cloud is written
+    z = depth[rows, cols]
+    expected = np.stack([(cols - k[0, 2]) * z / k[0, 0], (rows - k[1, 2]) * z / k[1, 1], z], 1)
+    assert len(colors) == len(gt) == len(pred) == len(z)
+    np.testing.assert_allclose(gt, expected, rtol=1e-5, atol=1e-6)
+    # the prediction's points lie on the same camera rays, at the predicted depths
+    np.testing.assert_allclose(pred[:, :2] / pred[:, 2:], gt[:, :2] / gt[:, 2:], atol=1e-5)
     assert (tmp_path / name / f"{sample_id}_points.png").is_file()
 
 
