@@ -53,6 +53,14 @@ def fmt_stats(stats: Mapping[str, Any] | None, digits: int = 3) -> str:
     return f"{fmt(stats['mean'], digits)} ± {fmt(stats['std'], digits)}"
 
 
+def fmt_machine(machine: Any) -> str:
+    """A machine record (``gp2.bench.machine.machine``) in a few words; text as it is."""
+    if isinstance(machine, str):
+        return machine
+    gpu = f", {machine['gpu']}" if machine.get("gpu") else ", no GPU"
+    return f"{machine['cpu_count']}-core {machine['cpu']} ({machine['torch_cpu_capability']}){gpu}"
+
+
 def fmt_loadavg(value: Any) -> str:
     """A load average (``[1, 5, 15 min]`` or text) as ``a/b/c``; missing as an en dash."""
     if value is None:

@@ -275,3 +275,17 @@ def test_the_sealed_test_split_is_scored_whole_or_refused():
         ablation.synthetic_data(ablation.QUICK, "test")
     args = ablation_cli.parse_args(["--steps", "2"])
     assert ablation_cli.budget_from_args(args) != ablation.FULL  # so it scores on val
+
+
+def test_old_result_files_read_with_the_columns_names_and_one_warning(tmp_path):
+    old = {"indoor": {"delta1_err": 0.1, "structure_delta1_err": 0.05, "right_angle_err_deg": 9.0,
+                      "shift_cost": 0.02}}  # fmt: skip
+    with pytest.warns(UserWarning, match="old ablation metric names") as caught:
+        renamed = ablation.renamed_legacy_keys(old, tmp_path / "result.json")
+    assert len(caught) == 1
+    new = {"scale_delta1_err": 0.1, "scale_shift_delta1_err": 0.05,
+           "scale_right_angle_err_deg": 9.0, "shift_cost": 0.02}  # fmt: skip
+    assert renamed == {"indoor": new}
+    # Every old name maps to a column the summaries report; a current file reads unchanged.
+    assert set(ablation.LEGACY_SUMMARY_KEYS.values()) <= set(ablation.REPORTED)
+    assert ablation.renamed_legacy_keys(renamed, tmp_path / "new.json") == renamed

@@ -62,7 +62,7 @@ REPORTED = (
 LEGACY_SUMMARY_KEYS = {
     "delta1_err": "scale_delta1_err", "rel": "scale_rel", "point_rmse": "scale_point_rmse",
     "planarity": "scale_planarity", "normal_err_deg": "scale_normal_err_deg",
-    "scale_shift_delta1_err": "scale_shift_delta1_err",
+    "structure_delta1_err": "scale_shift_delta1_err",
     "right_angle_err_deg": "scale_right_angle_err_deg",
 }  # fmt: skip
 # Training scenes the layout prior (the per-pixel mean log depth) is fitted on.

@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Any
 
 import gp2.bench  # noqa: F401  (registers the benchmarks' tables)
-from gp2.tables import TABLES, fmt, fmt_loadavg, fmt_stats, load_results, markdown_table
+from gp2.tables import (
+    TABLES,
+    fmt,
+    fmt_loadavg,
+    fmt_machine,
+    fmt_stats,
+    load_results,
+    markdown_table,
+)
 
 __all__ = ["BLOCK", "TABLES", "fill_tables", "fmt", "fmt_stats", "load_results", "markdown_table"]
 
@@ -66,18 +74,18 @@ def demo_printed(results_dir: Path) -> str:
     demo = load_results(results_dir, "demo.json")
     minutes = demo["wall_time_s"] / 60
     return (
-        f"`{demo['command']}` took {minutes:.1f} min on the {demo['machine']} "
+        f"`{demo['command']}` took {minutes:.1f} min on a {fmt_machine(demo['machine'])} "
         f"({demo['date']}) and printed:\n\n```\n{demo['printed'].rstrip()}\n```\n"
     )
 
 
 ABLATION_COLUMNS = (
-    ("delta1_err", "scale-only δ"),
-    ("structure_delta1_err", "scale+shift δ"),
+    ("scale_delta1_err", "scale-only δ"),
+    ("scale_shift_delta1_err", "scale+shift δ"),
     ("shift_cost", "shift cost"),
-    ("right_angle_err_deg", "right-angle (°)"),
-    ("rel", "rel"),
-    ("point_rmse", "point RMSE (m)"),
+    ("scale_right_angle_err_deg", "right-angle (°)"),
+    ("scale_rel", "rel"),
+    ("scale_point_rmse", "point RMSE (m)"),
 )
 
 
@@ -118,11 +126,25 @@ def run_meta(file_name: str) -> Callable[[Path], str]:
     """How a results file was made: its command, wall time, machine, date and note."""
 
     def render(results_dir: Path) -> str:
-        meta = load_results(results_dir, file_name)["meta"]
-        note = f" ({meta['wall_time_note']})" if meta.get("wall_time_note") else ""
+        result = load_results(results_dir, file_name)
+        if "meta" in result:  # written before the runs recorded their invocations
+            meta = result["meta"]
+            note = f" ({meta['wall_time_note']})" if meta.get("wall_time_note") else ""
+            return (
+                f"`{meta['command']}` took {meta['wall_time_s'] / 60:.1f} min{note}, on "
+                f"{meta['machine']}, {meta['date']}.\n"
+            )
+        wall, sealed = result["wall"], result["evaluation"].get("sealed")
+        runs = ", ".join(f"{i['seconds'] / 60:.1f} min" for i in wall["invocations"])
+        split = (
+            f"scored on the sealed split(s) {', '.join(sealed['splits'])} (first scored "
+            f"{sealed['first_scored_utc']}, recipe frozen at {sealed['frozen_commit'][:10]})"
+            if sealed
+            else f"scored on split {result['evaluation']['split']}"
+        )
         return (
-            f"`{meta['command']}` took {meta['wall_time_s'] / 60:.1f} min{note}, on "
-            f"{meta['machine']}, {meta['date']}.\n"
+            f"Recorded invocations: {runs} (from {wall['first_started_utc']} to "
+            f"{wall['finished_utc']}), on a {fmt_machine(result['machine'])}; {split}.\n"
         )
 
     return render
