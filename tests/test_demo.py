@@ -4,6 +4,7 @@ data, the sealed test table and its JSON, and each check on its threshold."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -16,6 +17,7 @@ from gp2.experiments.demo import (
     run_configs,
     run_experiment,
     seed_spread_checks,
+    seed_stds,
     target_checks,
 )
 
@@ -96,6 +98,33 @@ def test_three_runs_in_parallel_equal_sequential_runs_and_the_json_holds_the_sea
     assert text.count("synthetic_val") == 3 and text.count("test:tiny") == 3
     # 2 absolute targets, the reference ratio, the UTSS-only ratio, the 2 seed-spread lines.
     assert text.count("\nPASS") + text.count("\nFAIL") == 6, text
+
+
+def test_a_rerun_completes_a_missing_record_and_otherwise_changes_nothing(tmp_path, tiny_sealed):
+    cfg, demo, _ = _run(tmp_path, parallel=False)
+    path = tmp_path / "demo_results.json"
+    written = json.loads(path.read_text())
+    path.unlink()  # as an error after training leaves it
+    run_experiment(cfg, demo)
+    completed = json.loads(path.read_text())
+    assert completed["completed_from_finished_runs"] and not written["completed_from_finished_runs"]
+    assert completed["runs"].keys() == written["runs"].keys()
+    for label, row in written["runs"].items():  # the same models scored on the same split
+        assert completed["runs"][label]["scale_delta1_err"] == row["scale_delta1_err"]
+        assert completed["runs"][label]["shift_cost"] == row["shift_cost"]
+    before = path.read_bytes()
+    run_experiment(cfg, demo)
+    assert path.read_bytes() == before
+
+
+def test_the_demo_reads_its_seed_spread_from_the_committed_ablation():
+    _, demo = load_experiment("demo_synthetic")
+    stds = seed_stds(demo)
+    cells = json.loads(Path(demo.seed_spread).read_text())["cells"]
+    assert set(stds) == set(demo.seed_cells)
+    for label, cell in demo.seed_cells.items():
+        for key in ("scale_delta1_err", "scale_shift_delta1_err"):
+            assert stds[label][key] == cells[cell]["metrics"]["indoor"][key]["std"] > 0
 
 
 def test_the_reference_run_trains_on_the_same_scenes_all_served_as_uts():

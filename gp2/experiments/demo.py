@@ -149,26 +149,31 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
             results[label] = fit(run_cfg)
             if results[label]["interrupted"]:
                 break
+    # A rerun of finished runs changes nothing, unless their results file was never written
+    # (an error after training): then it completes it.
+    record_path = Path(cfg.train.run_dir) / "demo_results.json"
     rerun = all(r.get("finished_before") for r in results.values())
+    skip = rerun and record_path.is_file()
     finished = not any(r.get("interrupted") for r in results.values())
     scored_utc = None
-    if cfg.task.name == "depth" and demo.test is not None and finished and not rerun:
+    if cfg.task.name == "depth" and demo.test is not None and finished and not skip:
         scored_utc = utc_now()
         for label, run_cfg in configs.items():
             results[label]["test_metrics"] = score_on_sealed(run_cfg, demo.test)
     # The demo's schema holds depth metrics; other tasks' summaries print as they are.
     evaluated = all(r["metrics"] or r.get("test_metrics") for r in results.values())
-    if cfg.task.name == "depth" and evaluated and not rerun:
+    if cfg.task.name == "depth" and evaluated and not skip:
         record = {
             "runs": demo_results(results),
             "evaluation": evaluation_record(cfg, demo, scored_utc),
             "printed": format_results(results, demo),
             "command": shlex.join(["python", *sys.argv]),
             "wall_time_s": time.perf_counter() - start,
+            "completed_from_finished_runs": rerun,
             "machine": machine(),
             "date": utc_now(),
         }
-        write_json(Path(cfg.train.run_dir) / "demo_results.json", record)
+        write_json(record_path, record)
     return results
 
 
@@ -370,9 +375,9 @@ def seed_stds(demo: DemoConfig) -> dict[str, dict[str, float]]:
     if demo.seed_spread is None or not Path(demo.seed_spread).is_file():
         return {}
     cells = json.loads(Path(demo.seed_spread).read_text(encoding="utf-8"))["cells"]
-    metrics = {"scale_delta1_err": "delta1_err", "scale_shift_delta1_err": "structure_delta1_err"}
+    keys = ("scale_delta1_err", "scale_shift_delta1_err")
     return {
-        label: {key: cells[cell]["metrics"]["indoor"][name]["std"] for key, name in metrics.items()}
+        label: {key: cells[cell]["metrics"]["indoor"][key]["std"] for key in keys}
         for label, cell in demo.seed_cells.items()
         if cell in cells
     }

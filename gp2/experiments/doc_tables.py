@@ -72,9 +72,11 @@ def demo_table(results_dir: Path) -> str:
 def demo_printed(results_dir: Path) -> str:
     """What the demo command printed, with its wall time and machine."""
     demo = load_results(results_dir, "demo.json")
-    minutes = demo["wall_time_s"] / 60
+    took = f"took {demo['wall_time_s'] / 60:.1f} min"
+    if demo.get("completed_from_finished_runs"):
+        took = "(its runs trained in an earlier invocation, their wall times in the table above)"
     return (
-        f"`{demo['command']}` took {minutes:.1f} min on a {fmt_machine(demo['machine'])} "
+        f"`{demo['command']}` {took} on a {fmt_machine(demo['machine'])} "
         f"({demo['date']}) and printed:\n\n```\n{demo['printed'].rstrip()}\n```\n"
     )
 
