@@ -74,7 +74,7 @@ def demo_printed(results_dir: Path) -> str:
     demo = load_results(results_dir, "demo.json")
     took = f"took {demo['wall_time_s'] / 60:.1f} min"
     if demo.get("completed_from_finished_runs"):
-        took = "(its runs trained in an earlier invocation, their wall times in the table above)"
+        took = "(completing the record of runs an earlier invocation trained, `min` each)"
     return (
         f"`{demo['command']}` {took} on a {fmt_machine(demo['machine'])} "
         f"({demo['date']}) and printed:\n\n```\n{demo['printed'].rstrip()}\n```\n"
