@@ -54,6 +54,13 @@ ALLOWED: list[tuple[str, str]] = [
     (r"\b160 characters\b", "gp2.errors.MAX_SHOWN_CHARS, the cap on user data in a message"),
     (r"\(degrees, in \(0, 180\)\)", "the range of a field of view"),
     (r"\b\d+-bit\b", "a file format's bit depth"),
+    (r"meet at 90°|minus 90°", "the definition of a right angle"),
+    (
+        r"field of view 40–100°|scenes' 40–100° need .*? from 0\.63 up to",
+        "the synthetic scenes' "
+        "field-of-view prior (gp2/data/synthetic) and the focal ratio it needs from a 60° start, "
+        "tan 20° / tan 30° = 0.63",
+    ),
 ]
 """``(regex, reason)``: numbers inside a match (over a document's whole prose) are not checked."""
 
