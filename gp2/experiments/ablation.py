@@ -701,10 +701,18 @@ def dataset_data(train: str, train_root: str | None, test: str, test_root: str |
 
 
 def run_ablation(
-    out: Path, budget: Budget, data: Data, model: str, *, pictures: int = 3, **options: Any
+    out: Path,
+    budget: Budget,
+    data: Data,
+    model: str,
+    *,
+    pictures: int = 3,
+    claim: str = CLAIM,
+    **options: Any,
 ) -> str:
     """The whole ablation into ``out`` (results.json, uts_ratio.png, point clouds); returns
-    the report :func:`format_report` prints. ``options`` as in :func:`train_all`."""
+    the report :func:`format_report` prints. ``claim``: its record in the sealed-splits file
+    (for a sealed split). ``options`` as in :func:`train_all`."""
     invocation = {"started_utc": utc_now(), "start": time.perf_counter()}
     results = train_all(
         plan_runs(budget, data.train, data.mixed), data, out, budget, model, **options
@@ -716,7 +724,7 @@ def run_ablation(
         "budget": dataclasses.asdict(budget),
         "model": model,
         "primary_test_set": primary,
-        "evaluation": evaluation_record(data, results),
+        "evaluation": evaluation_record(data, results, claim),
         "machine": machine(),
         "wall": wall_record(out, invocation),
         "cells": results,
@@ -735,13 +743,13 @@ def run_ablation(
     return format_report(results, checks, primary, report["baselines"])
 
 
-def evaluation_record(data: Data, results: dict[str, dict]) -> dict[str, Any]:
+def evaluation_record(data: Data, results: dict[str, dict], claim: str = CLAIM) -> dict[str, Any]:
     """Which split scored the runs; for the sealed test splits, their seeds, the frozen commit
     and when they were first scored (the earliest scoring of any run)."""
     record: dict[str, Any] = {"split": data.split, "test_sets": data.test_specs}
     if data.synthetic and data.split == SEALED_SPLIT:
         times = [t for cell in results.values() for t in cell.get("scored_utc", []) if t]
-        record["sealed"] = sealed_provenance(CLAIM, times)
+        record["sealed"] = sealed_provenance(claim, times)
     return record
 
 

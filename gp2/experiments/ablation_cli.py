@@ -52,6 +52,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-domain-shift", action="store_true")
     parser.add_argument("--pictures", type=int, default=3, help="scenes to render as clouds")
     parser.add_argument("--rescore", action="store_true", help="re-score finished runs")
+    parser.add_argument("--claim", default="ablation",
+                        help="the claim's record in docs/results/sealed_splits.json")  # fmt: skip
     parser.add_argument(
         "--split",
         choices=(DEVELOPMENT_SPLIT, SEALED_SPLIT),
@@ -97,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         data = dataset_data(args.train_dataset, args.train_root, args.test_dataset, args.test_root)
     report = run_ablation(
-        args.out, budget, data, args.model, pictures=args.pictures,
+        args.out, budget, data, args.model, pictures=args.pictures, claim=args.claim,
         overrides=args.overrides, rescore=args.rescore,
     )  # fmt: skip
     print(report)
