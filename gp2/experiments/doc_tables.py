@@ -152,11 +152,11 @@ def run_meta(file_name: str) -> Callable[[Path], str]:
     return render
 
 
-TABLES.register("ablation_meta")(run_meta("ablation.json"))
-TABLES.register("ablation_quick_meta")(run_meta("ablation_quick.json"))
-for _file, _tag in (("ablation_quick.json", "ablation_quick"), ("ablation.json", "ablation")):
-    TABLES.register(_tag)(ablation_table(_file))
-    TABLES.register(f"{_tag}_claims")(ablation_claims(_file))
+# Each ablation-style results file: its meta line, its cells table and its claim lines.
+for _tag in ("ablation_quick", "ablation", "backbones"):
+    TABLES.register(f"{_tag}_meta")(run_meta(f"{_tag}.json"))
+    TABLES.register(_tag)(ablation_table(f"{_tag}.json"))
+    TABLES.register(f"{_tag}_claims")(ablation_claims(f"{_tag}.json"))
 
 
 # Which of a frontier row's settings the table shows (the JSON keeps all of them).
