@@ -63,7 +63,7 @@ def test_results_files_are_standard_json_with_null_for_metrics_that_do_not_apply
     )  # fmt: skip
     run_experiment(cfg, demo)
     table = _strict_json(tmp_path / "demo" / "demo_results.json")
-    assert table["runs"]["gp2"]["right_angle_err_deg"] is None
+    assert table["runs"]["gp2"]["scale_right_angle_err_deg"] is None
 
 
 def test_a_resume_says_from_which_step(tmp_path, capsys):
