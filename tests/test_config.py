@@ -257,3 +257,20 @@ def test_every_shipped_config_names_registered_pieces(path):
         assert spec.name in dataset_names(), spec.name
     for spec in cfg.eval.sets:
         assert spec.protocol in PROTOCOLS, spec.protocol
+
+
+def test_no_shipped_config_validates_on_a_sealed_test_split():
+    """In-training validation develops on val: no config's synthetic eval set is a sealed split
+    of docs/results/sealed_splits.json (split test, or any of their base seeds)."""
+    import json
+
+    from gp2.experiments.demo import load_experiment
+
+    sealed = json.loads((CONFIG_DIR.parent / "docs/results/sealed_splits.json").read_text())
+    seeds = {spec["seed"] for spec in sealed["splits"].values()}
+    for path in sorted(CONFIG_DIR.glob("*.yaml")):
+        cfg, _ = load_experiment(path.stem)
+        for spec in cfg.eval.sets:
+            if spec.name == "synthetic":
+                assert spec.split == "val", f"{path.name}: eval set {spec.name} split {spec.split}"
+                assert spec.options.get("seed") not in seeds, f"{path.name}: a sealed seed"
