@@ -289,3 +289,9 @@ def test_old_result_files_read_with_the_columns_names_and_one_warning(tmp_path):
     # Every old name maps to a column the summaries report; a current file reads unchanged.
     assert set(ablation.LEGACY_SUMMARY_KEYS.values()) <= set(ablation.REPORTED)
     assert ablation.renamed_legacy_keys(renamed, tmp_path / "new.json") == renamed
+
+
+def test_one_ratio_has_no_regime_check():
+    claims = _claims(BASE, ratios=(0.2,))
+    assert not [c for c in claims if c.startswith("regime")]
+    assert [c for c in _claims(BASE) if c.startswith("regime")]

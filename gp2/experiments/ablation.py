@@ -527,10 +527,11 @@ def claim_checks(
     ))  # fmt: skip
     first, last = f"uts_only_r{ratios[-1]:g}", f"uts_only_r{ratios[0]:g}"
     curve = " -> ".join(f"{m(f'uts_only_r{r:g}'):.4f}" for r in ratios)
-    checks.append((
-        "regime: UTS-only improves with more UTS data (last vs first ratio, paired p < 0.05)",
-        len(ratios) > 1 and _lower(t(first, last)), curve, [t(first, last)],
-    ))  # fmt: skip
+    if len(ratios) > 1:  # one ratio has no curve to improve along
+        checks.append((
+            "regime: UTS-only improves with more UTS data (last vs first ratio, paired p < 0.05)",
+            _lower(t(first, last)), curve, [t(first, last)],
+        ))  # fmt: skip
     if "shift_gp2" in results:
         test = t("shift_gp2", "shift_uts_only")
         checks.append((
