@@ -411,3 +411,6 @@ def modes_table(file_name: str) -> Any:
 # U-Net (default NHWC, eager NCHW, fast), and LeReS in both layouts.
 TABLES.register("latency_layout")(modes_table("latency_layout.json"))
 TABLES.register("latency_layout_leres")(modes_table("latency_layout_leres.json"))
+# The timm encoders under the LRN decoder (384 px) and the DINOv2 DPT presets (378 px: 27 patches).
+TABLES.register("latency_backbones")(modes_table("latency_backbones.json"))
+TABLES.register("latency_backbones_vit")(modes_table("latency_backbones_vit.json"))
