@@ -113,12 +113,16 @@ def test_row_holds_the_shift_cost_of_an_affine_disparity():
     row = score_prediction(
         3.0 * (1 / sample["target"] + 0.2), "disparity", sample, get_protocol("tum")
     )
-    # The shift explains the whole error, so the cost is the scale-only RMS relative error:
-    # with r = (D* + 0.2) / D*, E_s = sqrt(1 - mean(r)^2 / mean(r^2)), and E_st = 0.
+    # A shift explains the whole error (E_skt = 0), so the cost is E_sk: the least RMS relative
+    # error of a scaled power D^a, here by a fine scan over a of the closed-form scale-only
+    # error sqrt(1 - mean(r)^2 / mean(r^2)), r = D^a / D*.
     valid = sample["mask"] & (sample["target"] < 10)
-    ratio = (1 / sample["target"][valid].double() + 0.2) * sample["target"][valid].double()
-    expected = float(torch.sqrt(1 - ratio.mean() ** 2 / (ratio**2).mean()))
-    assert row["shift_cost"] == pytest.approx(expected, rel=1e-4)
+    gt = 1 / sample["target"][valid].double()
+    pred = gt + 0.2
+    exponents = torch.linspace(0.5, 2.0, 30001, dtype=torch.float64)[:, None]
+    ratio = (pred / pred.median()) ** exponents / gt
+    expected = float(torch.sqrt(1 - ratio.mean(1) ** 2 / (ratio**2).mean(1)).min())
+    assert row["shift_cost"] == pytest.approx(expected, rel=5e-6)  # 9e-7 measured (float32 map)
     assert row["scale_shift_rel"] == pytest.approx(0, abs=1e-5)
     assert row["scale_right_angle_err_deg"] is None  # no plane ids
 

@@ -1,43 +1,32 @@
-"""The shift cost measures a disparity shift and nothing else, on the demo's indoor rooms."""
+"""The shift cost measures a disparity shift and nothing else, on the demo's indoor rooms: not
+a scale, not a compressed depth range."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from gp2.data.synthetic import render_scene
-from gp2.evaluation.metrics import METRICS, scale_fit_errors, shift_cost
-from gp2.evaluation.scoring import log_median_shift
+from gp2.evaluation import metrics
+from gp2.evaluation.metrics import scale_fit_errors, shift_cost, slope_fit_errors
+from gp2.experiments.shift_metric import (
+    demo_rooms,
+    matching_shift,
+    properties,
+    scale_only_delta1_err,
+    shifted,
+)
 
-SEEDS = range(8)
-
-
-def _rooms() -> tuple[torch.Tensor, torch.Tensor]:
-    """True disparity ``[B,1,32,32]`` (1/m) of the demo's rooms, and their masks."""
-    scenes = [render_scene(seed, 32, 32, "indoor", preset="simple") for seed in SEEDS]
-    mask = torch.from_numpy(np.stack([s["mask"] for s in scenes]))[:, None]
-    depth = torch.from_numpy(np.stack([s["depth"] for s in scenes]).astype(np.float64))[:, None]
-    return torch.where(mask, 1.0 / torch.where(mask, depth, 1.0), 0.0), mask
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 
 @pytest.fixture(scope="module")
 def rooms():
-    return _rooms()
-
-
-def _shifted(disparity, mask, t):
-    """``D* + t * median(D*)`` per room: a pure shift of relative size ``t``."""
-    median = torch.stack([d[m].median() for d, m in zip(disparity, mask)]).view(-1, 1, 1, 1)
-    return torch.where(mask, disparity + t * median, 0.0)
-
-
-def _scale_only_delta(disparity_pred, disparity_gt, mask) -> torch.Tensor:
-    """The protocol's scale-only delta1 error of a disparity prediction, per room."""
-    log_depth = -torch.log(torch.where(mask, disparity_pred, 1.0))
-    depth_gt = torch.where(mask, 1.0 / torch.where(mask, disparity_gt, 1.0), 0.0)
-    aligned = log_depth + log_median_shift(log_depth, depth_gt, mask).view(-1, 1, 1, 1)
-    return METRICS.get("delta1_err")(torch.exp(aligned), depth_gt, mask)
+    return demo_rooms()
 
 
 def test_a_prediction_proportional_to_the_truth_costs_nothing(rooms):
@@ -45,53 +34,95 @@ def test_a_prediction_proportional_to_the_truth_costs_nothing(rooms):
     for scale in (0.31, 1.0, 7.0):
         e_s, e_st = scale_fit_errors(scale * disparity, disparity, mask)
         assert e_s.max() < 1e-12 and e_st.max() < 1e-12
-        assert shift_cost(scale * disparity, disparity, mask).max() < 1e-12
+        e_sk, e_skt = slope_fit_errors(scale * disparity, disparity, mask)
+        assert e_sk.max() < 1e-9 and e_skt.max() < 1e-9
+        assert shift_cost(scale * disparity, disparity, mask).max() < 1e-9
+
+
+def test_a_power_law_is_fitted_exactly_and_a_shift_is_not(rooms):
+    disparity, mask = rooms
+    for k in (0.3, 0.5, 0.9, 1.6):
+        e_sk, e_skt = slope_fit_errors(torch.where(mask, disparity**k, 0.0), disparity, mask)
+        assert e_sk.max() < 1e-9 and e_skt.max() < 1e-9, k
+    e_sk, e_skt = slope_fit_errors(shifted(disparity, mask, 0.4), disparity, mask)
+    assert e_skt.max() < 1e-9  # scale, slope 1 and the shift: exact
+    assert e_sk.min() > 1e-3  # no power law is a shift
 
 
 def test_the_cost_grows_with_an_injected_shift_and_the_fit_with_a_shift_is_exact(rooms):
     disparity, mask = rooms
     costs = []
     for t in (0.0, 0.05, 0.1, 0.2, 0.4, 0.8):
-        shifted = _shifted(disparity, mask, t)
-        costs.append(shift_cost(shifted, disparity, mask))
-        assert scale_fit_errors(shifted, disparity, mask)[1].max() < 1e-9  # a shift explains it
+        shift = shifted(disparity, mask, t)
+        costs.append(shift_cost(shift, disparity, mask))
+        assert scale_fit_errors(shift, disparity, mask)[1].max() < 1e-9  # a shift explains it
     costs = torch.stack(costs)
     assert (costs[1:] > costs[:-1]).all(), costs  # per room, strictly
 
 
 def test_the_cost_ignores_the_scale_of_either_map(rooms):
     disparity, mask = rooms
-    shifted = _shifted(disparity, mask, 0.3) * torch.exp(torch.randn(len(SEEDS)).view(-1, 1, 1, 1))
-    base = shift_cost(shifted, disparity, mask)
-    assert torch.allclose(shift_cost(4.2 * shifted, disparity, mask), base, rtol=1e-10, atol=0)
-    assert torch.allclose(shift_cost(shifted, 0.02 * disparity, mask), base, rtol=1e-10, atol=0)
+    shift = shifted(disparity, mask, 0.3) * torch.exp(torch.randn(len(disparity)).view(-1, 1, 1, 1))
+    base = shift_cost(shift, disparity, mask)
+    assert torch.allclose(shift_cost(4.2 * shift, disparity, mask), base, rtol=1e-10, atol=0)
+    assert torch.allclose(shift_cost(shift, 0.02 * disparity, mask), base, rtol=1e-10, atol=0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="over a room's disparity range (std/median 0.4) D*^0.5 lies within E_st = 0.022 of "
-    "an affine map, so the nested cost reads a range compression as 0.86x a pure shift of the "
-    "same scale-only delta1 error (1.2x apart, not 3x; 1.5-2.9x at 10-100x depth ranges)",
-)
 def test_a_pure_shift_costs_far_more_than_a_range_compression_with_the_same_scale_only_error(
     rooms,
 ):
     # D = D*^k is what a network that compresses the depth range predicts: not a shift.
     disparity, mask = rooms
     compressed = torch.where(mask, disparity**0.5, 0.0)
-    target = float(_scale_only_delta(compressed, disparity, mask).median())
+    target = float(scale_only_delta1_err(compressed, disparity, mask).median())
     assert target > 0.1  # a distortion the scale-only metric sees
-    low, high = 0.0, 4.0  # the shift with the same median scale-only delta1 error
-    for _ in range(40):
-        t = (low + high) / 2
-        delta = float(_scale_only_delta(_shifted(disparity, mask, t), disparity, mask).median())
-        low, high = (t, high) if delta < target else (low, t)
-    shifted = _shifted(disparity, mask, high)
-    reached = float(_scale_only_delta(shifted, disparity, mask).median())
+    shift = shifted(disparity, mask, matching_shift(disparity, mask, target))
+    reached = float(scale_only_delta1_err(shift, disparity, mask).median())
     assert reached == pytest.approx(target, abs=0.02)
-    cost_shift = float(shift_cost(shifted, disparity, mask).median())
+    cost_shift = float(shift_cost(shift, disparity, mask).median())
     cost_compression = float(shift_cost(compressed, disparity, mask).median())
     assert cost_shift >= 3.0 * cost_compression, (cost_shift, cost_compression)
+    # Both sides measured: the compression costs nothing, the shift a clear amount (0.021).
+    assert cost_compression < 1e-8 and cost_shift > 0.01, (cost_shift, cost_compression)
+    # Why the slope is in the null model: with the scale alone (E_s - E_st), the compression
+    # reads as 0.86x the shift, and the two cannot be told apart.
+    e_s, e_st = scale_fit_errors(compressed, disparity, mask)
+    e_s_shift, e_st_shift = scale_fit_errors(shift, disparity, mask)
+    scale_only_ratio = float((e_s_shift - e_st_shift).median() / (e_s - e_st).median())
+    assert 1.0 <= scale_only_ratio < 1.5, scale_only_ratio
+
+
+def test_the_committed_figures_are_what_the_metric_gives_now():
+    committed = json.loads((RESULTS / "shift_cost.json").read_text(encoding="utf-8"))
+    fresh = properties()
+    for key in ("compression", "shift"):
+        assert committed[key] == pytest.approx(fresh[key], rel=1e-9, abs=1e-12), key
+    spread = committed["rooms"]["disparity_std_over_median"]
+    assert spread == pytest.approx(fresh["rooms"]["disparity_std_over_median"], rel=1e-9)
+    for got, want in zip(
+        committed["shift_under_noise"]["rows"], fresh["shift_under_noise"]["rows"]
+    ):
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
+def test_the_exponent_searched_on_a_subset_of_a_large_image_gives_the_full_search_costs(
+    monkeypatch,
+):
+    scenes = [render_scene(seed, 192, 256, "indoor", preset="simple") for seed in range(2)]
+    depth = torch.from_numpy(np.stack([s["depth"] for s in scenes]).astype(np.float64))[:, None]
+    mask = torch.from_numpy(np.stack([s["mask"] for s in scenes]))[:, None]
+    disparity = torch.where(mask, 1.0 / torch.where(mask, depth, 1.0), 0.0)
+    # A shift and pixel noise: no exact fit anywhere.
+    noise = torch.exp(
+        0.01 * torch.randn(disparity.shape, generator=torch.Generator().manual_seed(0))
+    )
+    pred = torch.where(mask, (disparity + 0.8 * disparity[mask].median()) * noise.double(), 0.0)
+    assert int(mask.sum(dim=(1, 2, 3)).min()) > 2 * metrics.SLOPE_SEARCH_PIXELS
+    subset = shift_cost(pred, disparity, mask)
+    monkeypatch.setattr(metrics, "SLOPE_SEARCH_PIXELS", 10**9)
+    full = shift_cost(pred, disparity, mask)
+    assert (subset > 1e-3).all()
+    assert torch.allclose(subset, full, rtol=5e-4, atol=0), (subset, full)  # 1.1e-4 measured
 
 
 def test_fewer_than_three_valid_pixels_give_nan_and_invalid_pixels_are_ignored(rooms):
@@ -99,6 +130,12 @@ def test_fewer_than_three_valid_pixels_give_nan_and_invalid_pixels_are_ignored(r
     few = torch.zeros_like(mask)
     few[:, :, 0, :2] = True
     assert shift_cost(disparity, disparity, few).isnan().all()
-    noisy = torch.where(mask, _shifted(disparity, mask, 0.2), torch.nan)
-    clean = _shifted(disparity, mask, 0.2)
+    noisy = torch.where(mask, shifted(disparity, mask, 0.2), torch.nan)
+    clean = shifted(disparity, mask, 0.2)
     assert torch.equal(shift_cost(noisy, disparity, mask), shift_cost(clean, disparity, mask))
+    # A non-positive predicted disparity has no power: those pixels are left out of the fit.
+    negative = torch.where(mask, clean, 0.0)
+    negative[:, :, 0, :] = -1.0
+    trimmed = mask.clone()
+    trimmed[:, :, 0, :] = False
+    assert torch.equal(shift_cost(negative, disparity, mask), shift_cost(clean, disparity, trimmed))

@@ -10,9 +10,9 @@ with ``max(d/d*, d*/d) > 1.25`` (an error rate, lower is better), as the officia
 Datasets are summarised by :func:`mean_over_images`: the mean of the per-image values over the
 images with more than ``MIN_VALID_PIXELS`` valid pixels.
 
-:func:`scale_fit_errors` and :func:`shift_cost` take disparities instead (they measure the
-prediction before any alignment), so they are not in the ``METRICS`` registry of depth metrics;
-datasets summarise the shift cost by its median over images.
+:func:`scale_fit_errors`, :func:`slope_fit_errors` and :func:`shift_cost` take disparities
+instead (they measure the prediction before any alignment), so they are not in the ``METRICS``
+registry of depth metrics; datasets summarise the shift cost by its median over images.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -31,6 +32,14 @@ from gp2.geometry import (
 )
 from gp2.registry import METRICS
 
+# The exponent search of slope_fit_errors: log a on a grid over [-log 8, log 8] (neighbours
+# 0.13 apart), then golden-section steps (0.26 * 0.618^40 ~ 1e-9).
+SLOPE_LOG_RANGE = math.log(8.0)
+SLOPE_GRID = 33
+SLOPE_ITERATIONS = 40
+# Pixels per image the exponent is searched on (the errors themselves use every valid pixel).
+SLOPE_SEARCH_PIXELS = 16384
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 MIN_VALID_PIXELS = 10  # official GP² eval: an image counts when it has *more than* 10 valid pixels
 DEPTH_METRICS = (
     "delta1_err",
@@ -231,7 +240,7 @@ def scale_fit_errors(
     disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor
 ) -> tuple[Tensor, Tensor]:
     """``(E_s, E_st)`` per image, ``[B]`` each: the relative disparity error left after the best
-    scale, and after the best scale and shift (docs/design.md §6, "shift cost").
+    scale, and after the best scale and shift.
 
         ``E_s  = min_s    RMS(s * D / D* - 1)``
         ``E_st = min_s,t  RMS((s * D + t) / D* - 1)``
@@ -241,13 +250,74 @@ def scale_fit_errors(
     invariant to the scale of either map. ``E_st <= E_s`` always; where a shift cannot be told
     from a scale (a constant ``D*``), ``E_st = E_s``. NaN with fewer than 3 valid pixels.
     """
+    pred, gt, valid = _disparity_columns(disparity_pred, disparity_gt, mask)
+    ratio = torch.where(valid, pred / torch.where(valid, gt, 1.0), 0.0)
+    return _fit_errors(ratio, _inverse_column(gt, valid), valid)
+
+
+def slope_fit_errors(
+    disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``(E_sk, E_skt)`` per image, ``[B]`` each: :func:`scale_fit_errors` of the prediction
+    raised to its best power, ``D^a`` (a log-log slope ``1/a``: a compressed or stretched depth
+    range), with and without a shift (docs/design.md §6, "shift cost").
+
+        ``E_sk  = min_s,a    RMS(s * D^a / D* - 1)``
+        ``E_skt = min_s,a,t  RMS((s * D^a + t) / D* - 1)``
+
+    over ``mask`` where ``D > 0``, ``a`` in ``[1/8, 8]``. Closed form in ``s, t`` for each
+    ``a``; ``a`` by a grid over ``log a`` refined by golden-section search, separately for each
+    error, on at most :data:`SLOPE_SEARCH_PIXELS` of the valid pixels (deterministic; to ~1e-9
+    in ``log a``: an exact power law leaves ``E_sk`` below 1e-9). ``E_skt <= E_sk`` always
+    (the shifted fit is also tried at ``E_sk``'s exponent). Both are invariant to the scale of
+    either map; NaN with fewer than 3 valid pixels."""
+    pred, gt, valid = _disparity_columns(disparity_pred, disparity_gt, mask)
+    valid = valid & (pred > 0)
+    log_pred = torch.log(torch.where(valid, pred, 1.0))
+    # About the median, so that D^a stays in range at any scale of D and any a.
+    log_pred = torch.where(valid, log_pred - _masked_median(log_pred, valid)[:, None], 0.0)
+    log_gt = torch.where(valid, torch.log(torch.where(valid, gt, 1.0)), 0.0)
+    every = _PowerColumns(log_pred, log_gt, _inverse_column(gt, valid), valid)
+    search = every.subset(SLOPE_SEARCH_PIXELS)
+    grid = torch.linspace(
+        -SLOPE_LOG_RANGE, SLOPE_LOG_RANGE, SLOPE_GRID, dtype=torch.float64, device=pred.device
+    )
+    table = torch.stack([torch.stack(search.errors(g.expand(len(pred)))) for g in grid])
+    log_a_sk, log_a_skt = (_golden_minimum(search.errors, i, grid, table[:, i]) for i in (0, 1))
+    e_sk, e_skt_at_sk = every.errors(log_a_sk)
+    e_skt = torch.minimum(every.errors(log_a_skt)[1], e_skt_at_sk)
+    return e_sk, torch.minimum(e_skt, e_sk)
+
+
+def shift_cost(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
+    """What an unknown disparity shift costs a prediction, ``E_sk - E_skt >= 0`` per image,
+    ``[B]`` (:func:`slope_fit_errors`): the part of its relative disparity error that a shift
+    removes and no power law does. 0 for a geometry-preserving prediction (``D = c * D*``),
+    for a compressed or stretched depth range (``D = c * D*^k``), and wherever a shift cannot be
+    told from a scale and a slope; grows with an injected shift; invariant to scale. On a
+    narrow disparity range a shift is nearly a power law, and only the part that is not counts
+    here (docs/design.md §6 has the figures)."""
+    e_sk, e_skt = slope_fit_errors(disparity_pred, disparity_gt, mask)
+    return (e_sk - e_skt).clamp_min(0.0)
+
+
+def _disparity_columns(
+    disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
     check_map_and_mask(disparity_pred, mask, "disparity_pred")
     check_map_and_mask(disparity_gt, mask, "disparity_gt")
     pred, gt = disparity_pred.double().flatten(1), disparity_gt.double().flatten(1)
-    valid = mask.flatten(1) & pred.isfinite() & gt.isfinite() & (gt > 0)
+    return pred, gt, mask.flatten(1) & pred.isfinite() & gt.isfinite() & (gt > 0)
+
+
+def _inverse_column(gt: Tensor, valid: Tensor) -> Tensor:
+    return torch.where(valid, 1.0 / torch.where(valid, gt, 1.0), 0.0)
+
+
+def _fit_errors(ratio: Tensor, inverse: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """``(min_s RMS(s * ratio - 1), min_s,t RMS(s * ratio + t * inverse - 1))`` over ``valid``,
+    per row of the ``[B,N]`` columns (0 off ``valid``); NaN with fewer than 3 valid pixels."""
     count = valid.sum(1).double()
-    ratio = torch.where(valid, pred / torch.where(valid, gt, 1.0), 0.0)
-    inverse = torch.where(valid, 1.0 / torch.where(valid, gt, 1.0), 0.0)
     # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
     ratio = ratio / _rms(ratio, count)[:, None]
     inverse = inverse / _rms(inverse, count)[:, None]
@@ -268,15 +338,56 @@ def scale_fit_errors(
     return torch.where(enough, e_s, nan), torch.where(enough, e_st, nan)
 
 
-def shift_cost(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
-    """What the unknown disparity shift costs a prediction, ``E_s - E_st >= 0`` per image,
-    ``[B]`` (:func:`scale_fit_errors`): the part of its scale-only relative disparity error that
-    a shift would remove. 0 for a geometry-preserving prediction (``D = k * D*``) and wherever a
-    shift is unidentifiable; grows with an injected shift; invariant to scale. A distortion that
-    no shift explains (e.g. ``D = D*^k``, a compressed depth range) leaves ``E_s`` high but
-    ``E_st`` high too, so it costs little here."""
-    e_s, e_st = scale_fit_errors(disparity_pred, disparity_gt, mask)
-    return (e_s - e_st).clamp_min(0.0)
+class _PowerColumns(NamedTuple):
+    """``[B,N]`` columns of :func:`slope_fit_errors`: ``log D`` about its median, ``log D*``,
+    ``1/D*`` and the valid pixels (0 elsewhere)."""
+
+    log_pred: Tensor
+    log_gt: Tensor
+    inverse: Tensor
+    valid: Tensor
+
+    def errors(self, log_a: Tensor) -> tuple[Tensor, Tensor]:
+        """:func:`_fit_errors` of ``D^a / D*``, ``a = exp(log_a)`` per row."""
+        power = torch.exp(log_a)[:, None] * self.log_pred - self.log_gt
+        return _fit_errors(torch.where(self.valid, torch.exp(power), 0.0), self.inverse, self.valid)
+
+    def subset(self, at_most: int) -> _PowerColumns:
+        """The columns on at most ``at_most`` valid pixels per row, evenly strided over them
+        (all of them where there are fewer): where the exponent is searched, so that a large
+        image costs no more than a small one there."""
+        count = self.valid.sum(1, keepdim=True)
+        stride = (count + at_most - 1).div(at_most, rounding_mode="floor").clamp_min(1)
+        rank = self.valid.long().cumsum(1) - 1
+        keep = self.valid & (rank % stride == 0)
+        width = max(int(keep.sum(1).max()), 1)
+        index = torch.argsort((~keep).to(torch.uint8), dim=1, stable=True)[:, :width]
+        kept = keep.gather(1, index)
+        return _PowerColumns(*(c.gather(1, index) for c in self[:3]), kept)
+
+
+def _golden_minimum(
+    errors: Callable[[Tensor], tuple[Tensor, Tensor]], which: int, grid: Tensor, on_grid: Tensor
+) -> Tensor:
+    """Per image, the ``log a`` that minimises ``errors(log a)[which]``: golden-section search
+    between the neighbours of the best grid point."""
+    step = float(grid[1] - grid[0])
+    best = grid[on_grid.nan_to_num(math.inf).argmin(0)]
+    low, high = best - step, best + step
+    for _ in range(SLOPE_ITERATIONS):
+        inner_low, inner_high = high - GOLDEN * (high - low), low + GOLDEN * (high - low)
+        keep_low = errors(inner_low)[which] <= errors(inner_high)[which]
+        high = torch.where(keep_low, inner_high, high)
+        low = torch.where(keep_low, low, inner_low)
+    return (low + high) / 2
+
+
+def _masked_median(values: Tensor, valid: Tensor) -> Tensor:
+    """Per row of ``[B,N]``, the (lower) median of the valid entries; 0 where none is."""
+    sorted_values = torch.where(valid, values, math.inf).sort(1).values
+    middle = ((valid.sum(1) - 1).clamp_min(0) // 2).long()
+    median = sorted_values.gather(1, middle[:, None])[:, 0]
+    return torch.where(valid.any(1), median, 0.0)
 
 
 def _rms(values: Tensor, count: Tensor) -> Tensor:
