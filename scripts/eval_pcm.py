@@ -23,8 +23,8 @@ from pathlib import Path
 import torch
 
 from gp2.cli import run
-from gp2.experiments.pcm_report import held_out_scenes, pcm_report, report_lines, scored_before
-from gp2.experiments.sealed import DEVELOPMENT_SPLIT, SEALED_SPLIT
+from gp2.experiments.pcm_report import held_out_scenes, pcm_report, report_lines
+from gp2.experiments.sealed import DEVELOPMENT_SPLIT, SEALED_SPLIT, scored_before
 from gp2.fileio import write_json
 
 REPO = Path(__file__).resolve().parents[1]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+import gp2.experiments.demo as demo_module
 import gp2.experiments.sealed as sealed
 from gp2.data import build_dataset
 from gp2.experiments.demo import (
@@ -115,6 +116,38 @@ def test_a_rerun_completes_a_missing_record_and_otherwise_changes_nothing(tmp_pa
     before = path.read_bytes()
     run_experiment(cfg, demo)
     assert path.read_bytes() == before
+
+
+def test_a_rescore_scores_the_finished_runs_again_and_keeps_the_first_scoring_time(
+    tmp_path, tiny_sealed, monkeypatch
+):
+    cfg, demo, _ = _run(tmp_path, parallel=False)
+    path = tmp_path / "demo_results.json"
+    first = json.loads(path.read_text())
+    # A changed metric, as a rescore follows: every shift cost doubles.
+    monkeypatch.setattr(demo_module, "utc_now", lambda: "2999-01-01T00:00:00+00:00")
+    real_evaluate = demo_module.evaluate_model
+
+    def doubled(*args, **kwargs):
+        summary = real_evaluate(*args, **kwargs)
+        summary["extra"]["shift_cost"] *= 2
+        return summary
+
+    monkeypatch.setattr(demo_module, "evaluate_model", doubled)
+    run_experiment(cfg, demo)
+    assert json.loads(path.read_text()) == first  # without demo.rescore: nothing is scored
+    cfg, demo = load_experiment(
+        "demo_synthetic",
+        [*TINY, f"train.run_dir={tmp_path}", "demo.parallel=false", "demo.rescore=true"],
+    )
+    run_experiment(cfg, demo)
+    again = json.loads(path.read_text())
+    for label, row in first["runs"].items():  # the same models, the new metric
+        assert again["runs"][label]["shift_cost"] == 2 * row["shift_cost"]
+        assert again["runs"][label]["scale_delta1_err"] == row["scale_delta1_err"]
+    sealed_first, sealed_again = first["evaluation"]["sealed"], again["evaluation"]["sealed"]
+    assert sealed_again["first_scored_utc"] == sealed_first["first_scored_utc"]
+    assert sealed_again["last_scored_utc"] == "2999-01-01T00:00:00+00:00"
 
 
 def test_the_demo_reads_its_seed_spread_from_the_committed_ablation():

@@ -29,7 +29,7 @@ from gp2.engine.summary import format_summary as format_run_summaries
 from gp2.engine.trainer import Trainer
 from gp2.evaluation import evaluate_model
 from gp2.experiments.parallel import TaskStopped, spawn_pool
-from gp2.experiments.sealed import provenance, split_spec, utc_now
+from gp2.experiments.sealed import provenance, scored_before, split_spec, utc_now
 from gp2.fileio import write_json
 from gp2.models import load_model
 from gp2.structures import Alignment
@@ -68,6 +68,9 @@ class DemoConfig:
     """A sealed test split of ``docs/results/sealed_splits.json`` (e.g. ``rooms_indoor``): each
     run's last.pt is scored on it after training, and the checks read that table. None: the
     checks read the last in-training validation (``eval.sets``, split val)."""
+    rescore: bool = False
+    """With ``test``: score finished runs on it again (after a change of metric) and rewrite
+    the record, which keeps the split's first scoring time (``first_scored_utc``)."""
     max_scale_delta1_err: float | None = None
     """Target: the main run's scale-only delta1 error is at most this."""
     max_scale_shift_delta1_err: float | None = None
@@ -153,9 +156,9 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     # (an error after training): then it completes it.
     record_path = Path(cfg.train.run_dir) / "demo_results.json"
     rerun = all(r.get("finished_before") for r in results.values())
-    skip = rerun and record_path.is_file()
+    skip = rerun and record_path.is_file() and not (demo.rescore and demo.test is not None)
     finished = not any(r.get("interrupted") for r in results.values())
-    scored_utc = None
+    scored_utc, earlier = None, scored_before(record_path, "evaluation", "sealed")
     if cfg.task.name == "depth" and demo.test is not None and finished and not skip:
         scored_utc = utc_now()
         for label, run_cfg in configs.items():
@@ -165,7 +168,7 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
     if cfg.task.name == "depth" and evaluated and not skip:
         record = {
             "runs": demo_results(results),
-            "evaluation": evaluation_record(cfg, demo, scored_utc),
+            "evaluation": evaluation_record(cfg, demo, scored_utc, earlier),
             "printed": format_results(results, demo),
             "command": shlex.join(["python", *sys.argv]),
             "wall_time_s": time.perf_counter() - start,
@@ -190,14 +193,17 @@ def score_on_sealed(cfg: Config, split_name: str) -> dict[str, dict[str, Any]]:
     return {f"test:{split_name}": summary}
 
 
-def evaluation_record(cfg: Config, demo: DemoConfig, scored_utc: str | None) -> dict[str, Any]:
+def evaluation_record(
+    cfg: Config, demo: DemoConfig, scored_utc: str | None, earlier: list[str] = ()
+) -> dict[str, Any]:
     """What scored the table: the sealed test split (its seed, the frozen commit, when it was
-    first scored) or, without ``demo.test``, the in-training validation sets."""
+    first and last scored, ``earlier`` the times an earlier record holds) or, without
+    ``demo.test``, the in-training validation sets."""
     validation = [{"name": s.name, "split": s.split, "options": s.options} for s in cfg.eval.sets]
     record: dict[str, Any] = {"validation_sets": validation, "table_split": "val"}
     if demo.test is not None:
         record["table_split"] = f"test:{demo.test}"
-        record["sealed"] = provenance(CLAIM, [scored_utc] if scored_utc else [])
+        record["sealed"] = provenance(CLAIM, [*earlier, *([scored_utc] if scored_utc else [])])
     return record
 
 

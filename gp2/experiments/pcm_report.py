@@ -71,15 +71,6 @@ def held_out_scenes(split: str, num: int, size: tuple[int, int], seed: int) -> t
     return dataset, {"dataset": "synthetic", "split": split, **options}
 
 
-def scored_before(path: Path) -> list[str]:
-    """When the sealed split was scored before, as a results file at ``path`` records it (a
-    rescore keeps the split's first scoring time)."""
-    if not Path(path).is_file():
-        return []
-    first = (json.loads(Path(path).read_text()).get("sealed") or {}).get("first_scored_utc")
-    return [first] if first else []
-
-
 def run_record(path: str | Path) -> dict[str, Any]:
     """What a PCM checkpoint says about its training: steps, settings, wall time (seconds from
     the run's ``config.yaml`` to the checkpoint)."""

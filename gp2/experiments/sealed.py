@@ -61,7 +61,8 @@ def utc_now() -> str:
 def provenance(claim: str, scored_utc: list[str], path: Path | None = None) -> dict[str, Any]:
     """What a result JSON of ``claim`` records about its sealed splits: each split's spec
     (seed included), the commit the recipes were frozen at, the commit that sealed them, and
-    ``first_scored_utc``, the earliest of ``scored_utc`` (the times its runs were scored)."""
+    ``first_scored_utc`` and ``last_scored_utc``, the earliest and the latest of ``scored_utc``
+    (the times its runs were scored: a rescore after a change of metric keeps the first)."""
     path = Path(path or SEALED_FILE)
     record = claim_record(claim, path)
     return {
@@ -69,5 +70,19 @@ def provenance(claim: str, scored_utc: list[str], path: Path | None = None) -> d
         "splits": {name: split_spec(name, path) for name in record["splits"]},
         "frozen_commit": record["frozen_commit"],
         "first_scored_utc": min(scored_utc) if scored_utc else None,
+        "last_scored_utc": max(scored_utc) if scored_utc else None,
         "sealed_file": str(path.relative_to(REPO_ROOT) if path.is_relative_to(REPO_ROOT) else path),
     }
+
+
+def scored_before(path: Path, *keys: str) -> list[str]:
+    """When a sealed split was scored before, as the results file at ``path`` records it in its
+    :func:`provenance` (found under ``keys``, default ``"sealed"``): a rescore keeps the split's
+    first scoring time. Empty when there is no such file or record."""
+    if not Path(path).is_file():
+        return []
+    record: Any = json.loads(Path(path).read_text(encoding="utf-8"))
+    for key in keys or ("sealed",):
+        record = record.get(key) if isinstance(record, dict) else None
+    first = record.get("first_scored_utc") if isinstance(record, dict) else None
+    return [first] if first else []
