@@ -228,13 +228,15 @@ def _seed(value: int) -> torch.Generator:
 def test_a_trained_pcm_recovers_held_out_focals_better_than_any_constant():
     """Fresh perturbations of 32 training scenes each step; scored on 32 held-out val scenes
     against the identity (the given focal) and the best constant ``1 / alpha`` of the training
-    perturbations. Measured: identity 0.185, constant 0.189, trained 0.127-0.128 (seeds 1, 2)."""
+    perturbations. Measured (AMD EPYC): identity 0.185, constant 0.193, trained 0.133 on one
+    thread and 0.139 on two (400 steps at 3e-3; 200 steps at 1e-2 gave 0.148 and 0.174, a result
+    that hung on the thread count)."""
     torch.manual_seed(0)
     depth, mask, focal = _scenes("train", 32)
     held_depth, held_mask, held_focal = _scenes("val", 32)
     test_pair = pcm_training_pair(held_depth, held_focal, held_mask, generator=_seed(1))
     pcm = PCM(**TINY_PCM, seed=0)
-    optimiser = torch.optim.Adam(pcm.parameters(), lr=1e-2)
+    optimiser = torch.optim.Adam(pcm.parameters(), lr=3e-3)
 
     def focal_error() -> float:
         pcm.eval()
@@ -251,7 +253,7 @@ def test_a_trained_pcm_recovers_held_out_focals_better_than_any_constant():
     )
     identity_error = focal_error()
     generator = _seed(0)
-    for _ in range(200):
+    for _ in range(400):
         pick = torch.randint(0, 32, (8,), generator=generator)
         pair = pcm_training_pair(depth[pick], focal[pick], mask[pick], generator=generator)
         loss = pcm_loss(pcm(pair["depth_norm"], pair["focal_px"]), pair).mean()
