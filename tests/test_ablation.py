@@ -295,3 +295,15 @@ def test_one_ratio_has_no_regime_check():
     claims = _claims(BASE, ratios=(0.2,))
     assert not [c for c in claims if c.startswith("regime")]
     assert [c for c in _claims(BASE) if c.startswith("regime")]
+
+
+def test_a_rescored_ablation_keeps_its_first_scoring_time_and_records_the_last():
+    data = ablation.Data(train={}, mixed=None, test_specs={}, synthetic=True, split="test")
+    results = {
+        "rescored": {"scored_utc": [["2026-12-19T22:41:26+00:00", "2026-12-20T02:35:00+00:00"],
+                                    ["2026-12-19T22:50:00+00:00"]]},
+        "written_before_rescoring": {"scored_utc": ["2026-12-19T22:45:00+00:00"]},
+    }  # fmt: skip
+    sealed = ablation.evaluation_record(data, results)["sealed"]
+    assert sealed["first_scored_utc"] == "2026-12-19T22:41:26+00:00"
+    assert sealed["last_scored_utc"] == "2026-12-20T02:35:00+00:00"

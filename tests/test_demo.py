@@ -148,6 +148,7 @@ def test_a_rescore_scores_the_finished_runs_again_and_keeps_the_first_scoring_ti
     sealed_first, sealed_again = first["evaluation"]["sealed"], again["evaluation"]["sealed"]
     assert sealed_again["first_scored_utc"] == sealed_first["first_scored_utc"]
     assert sealed_again["last_scored_utc"] == "2999-01-01T00:00:00+00:00"
+    assert again["rescored"] and not first["rescored"]
 
 
 def test_the_demo_reads_its_seed_spread_from_the_committed_ablation():

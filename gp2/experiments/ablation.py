@@ -412,7 +412,7 @@ def cell_summary(spec: RunSpec, seeds: list[dict]) -> dict[str, Any]:
         "name": spec.name, "method": spec.method, "ratio": spec.ratio,
         "seeds": [r["seed"] for r in seeds], "steps": seeds[0]["steps"],
         "seconds": [r.get("seconds") for r in seeds], "metrics": metrics,
-        "scored_utc": [(r.get("scored_utc") or [None])[0] for r in seeds],
+        "scored_utc": [r.get("scored_utc") or [] for r in seeds],  # per seed, every scoring
     }  # fmt: skip
 
 
@@ -746,12 +746,19 @@ def run_ablation(
 
 def evaluation_record(data: Data, results: dict[str, dict], claim: str = CLAIM) -> dict[str, Any]:
     """Which split scored the runs; for the sealed test splits, their seeds, the frozen commit
-    and when they were first scored (the earliest scoring of any run)."""
+    and when they were first and last scored (the earliest and latest scoring of any run)."""
     record: dict[str, Any] = {"split": data.split, "test_sets": data.test_specs}
     if data.synthetic and data.split == SEALED_SPLIT:
-        times = [t for cell in results.values() for t in cell.get("scored_utc", []) if t]
+        times = [t for cell in results.values() for t in _scorings(cell) if t]
         record["sealed"] = sealed_provenance(claim, times)
     return record
+
+
+def _scorings(cell: dict[str, Any]) -> list[str]:
+    """Every scoring time of a cell: per seed a list, or (files written before rescoring kept
+    them) one time per seed."""
+    times = cell.get("scored_utc", [])
+    return [t for entry in times for t in (entry if isinstance(entry, list) else [entry])]
 
 
 def wall_record(out: Path, invocation: dict[str, Any]) -> dict[str, Any]:

@@ -173,6 +173,7 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
             "command": shlex.join(["python", *sys.argv]),
             "wall_time_s": time.perf_counter() - start,
             "completed_from_finished_runs": rerun,
+            "rescored": rerun and demo.rescore,
             "machine": machine(),
             "date": utc_now(),
         }

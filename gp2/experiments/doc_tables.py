@@ -75,6 +75,8 @@ def demo_printed(results_dir: Path) -> str:
     took = f"took {demo['wall_time_s'] / 60:.1f} min"
     if demo.get("completed_from_finished_runs"):
         took = "(completing the record of runs an earlier invocation trained, `min` each)"
+    if demo.get("rescored"):
+        took = "(scoring again, after a change of metric, runs an earlier invocation trained)"
     return (
         f"`{demo['command']}` {took} on a {fmt_machine(demo['machine'])} "
         f"({demo['date']}) and printed:\n\n```\n{demo['printed'].rstrip()}\n```\n"
