@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+import gp2.engine.tasks as tasks
 import gp2.experiments.demo as demo_module
 import gp2.experiments.sealed as sealed
 from gp2.data import build_dataset
@@ -121,7 +122,7 @@ def test_a_rerun_completes_a_missing_record_and_otherwise_changes_nothing(tmp_pa
 def test_a_rescore_scores_the_finished_runs_again_and_keeps_the_first_scoring_time(
     tmp_path, tiny_sealed, monkeypatch
 ):
-    cfg, demo, _ = _run(tmp_path, parallel=False)
+    cfg, demo, trained = _run(tmp_path, parallel=False)
     path = tmp_path / "demo_results.json"
     first = json.loads(path.read_text())
     # A changed metric, as a rescore follows: every shift cost doubles.
@@ -134,14 +135,20 @@ def test_a_rescore_scores_the_finished_runs_again_and_keeps_the_first_scoring_ti
         return summary
 
     monkeypatch.setattr(demo_module, "evaluate_model", doubled)
+    monkeypatch.setattr(tasks, "evaluate_model", doubled)
     run_experiment(cfg, demo)
     assert json.loads(path.read_text()) == first  # without demo.rescore: nothing is scored
     cfg, demo = load_experiment(
         "demo_synthetic",
         [*TINY, f"train.run_dir={tmp_path}", "demo.parallel=false", "demo.rescore=true"],
     )
-    run_experiment(cfg, demo)
+    rescored = run_experiment(cfg, demo)
     again = json.loads(path.read_text())
+    for label, result in trained.items():  # the validation rows are scored again too
+        val = result["metrics"]["synthetic_val"]
+        val_again = rescored[label]["metrics"]["synthetic_val"]
+        assert val_again["extra"]["shift_cost"] == 2 * val["extra"]["shift_cost"]
+        assert val_again["scale"] == val["scale"]
     for label, row in first["runs"].items():  # the same models, the new metric
         assert again["runs"][label]["shift_cost"] == 2 * row["shift_cost"]
         assert again["runs"][label]["scale_delta1_err"] == row["scale_delta1_err"]

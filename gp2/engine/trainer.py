@@ -108,6 +108,18 @@ class TrainState:
             setattr(self, key, dict(value) if isinstance(value, dict) else value)
 
 
+def build_eval_sets(cfg: Config) -> dict[str, Dataset]:
+    """``{"<name>_<split>": dataset}`` of ``cfg.eval.sets``: what the trainer validates on."""
+    sets = {}
+    for i, spec in enumerate(cfg.eval.sets):
+        root = resolve_root(cfg.data, spec)
+        with _config_key(f"eval.sets.{i}.options ({spec.name})"):
+            sets[f"{spec.name}_{spec.split}"] = build_dataset(
+                spec.name, root, spec.split, **spec.options
+            )
+    return sets
+
+
 class Trainer:
     """Trains ``cfg.model`` on ``cfg.data`` with ``cfg.loss``; see the module docstring."""
 
@@ -216,14 +228,7 @@ class Trainer:
         )
 
     def _build_eval_sets(self) -> dict[str, Dataset]:
-        sets = {}
-        for i, spec in enumerate(self.cfg.eval.sets):
-            root = resolve_root(self.cfg.data, spec)
-            with _config_key(f"eval.sets.{i}.options ({spec.name})"):
-                sets[f"{spec.name}_{spec.split}"] = build_dataset(
-                    spec.name, root, spec.split, **spec.options
-                )
-        return sets
+        return build_eval_sets(self.cfg)
 
     def _wrap_ddp(self) -> torch.nn.Module:
         # Wrapped after the checkpoint is loaded, so every rank starts from the same weights.

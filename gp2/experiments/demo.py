@@ -22,11 +22,14 @@ from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from gp2.bench.machine import machine
 from gp2.config import Config, from_dict, load_tree, section_from_dict, with_overrides
 from gp2.data import build_dataset
 from gp2.engine.summary import format_summary as format_run_summaries
-from gp2.engine.trainer import Trainer
+from gp2.engine.tasks import build_task
+from gp2.engine.trainer import Trainer, build_eval_sets
 from gp2.evaluation import evaluate_model
 from gp2.experiments.parallel import TaskStopped, spawn_pool
 from gp2.experiments.sealed import provenance, scored_before, split_spec, utc_now
@@ -163,6 +166,8 @@ def run_experiment(cfg: Config, demo: DemoConfig) -> dict[str, dict[str, Any]]:
         scored_utc = utc_now()
         for label, run_cfg in configs.items():
             results[label]["test_metrics"] = score_on_sealed(run_cfg, demo.test)
+            if rerun and demo.rescore:  # the validation rows too, under the same metrics
+                results[label]["metrics"] = validate_again(run_cfg)
     # The demo's schema holds depth metrics; other tasks' summaries print as they are.
     evaluated = all(r["metrics"] or r.get("test_metrics") for r in results.values())
     if cfg.task.name == "depth" and evaluated and not skip:
@@ -192,6 +197,13 @@ def score_on_sealed(cfg: Config, split_name: str) -> dict[str, dict[str, Any]]:
         model, dataset, "synthetic", device="cpu", progress=False, short_side=cfg.eval.short_side
     )
     return {f"test:{split_name}": summary}
+
+
+def validate_again(cfg: Config) -> dict[str, Any]:
+    """The run's last.pt scored on its ``eval.sets`` as the trainer's last validation scored
+    it, with the metrics of now."""
+    model = load_model(Path(cfg.train.run_dir) / "last.pt").eval()
+    return build_task(cfg).validate(model, build_eval_sets(cfg), torch.device("cpu"))
 
 
 def evaluation_record(
