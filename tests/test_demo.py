@@ -213,7 +213,7 @@ def test_each_target_passes_on_its_threshold_and_fails_just_beyond_it():
     # On every threshold: 0.08, 0.05, gp2 = 1.25 x the reference, utss_only = 4 x gp2.
     edge = _table(gp2=(0.08, 0.05, 0.125), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1))
     assert _verdicts(edge) == ["PASS", "PASS", "PASS", "PASS", "SKIP"]
-    assert "1.25 x uts_only's 0.1000 = 0.1250" in target_checks(edge, DEMO)[2]
+    assert "1.25 x uts_only's 0.10000 = 0.12500" in target_checks(edge, DEMO)[2]
     beyond = _table(gp2=(0.0801, 0.0501, 0.1251), utss=(0.3, 0.05, 0.5), uts=(0.1, 0.05, 0.1))
     assert _verdicts(beyond) == ["FAIL", "FAIL", "FAIL", "FAIL", "SKIP"]
     # The reference is never compared as a baseline of the main run.

@@ -509,12 +509,12 @@ def claim_checks(
     gs, us, rs = (m(n, metric="shift_cost") for n in ("gp2_r0.2", "utss_only", "uts_only_r1"))
     checks.append((
         "UTSS-only has at least 4x the shift cost of GP² at 20 % UTS",
-        us >= 4 * gs, f"{us:.4f} vs 4 x {gs:.4f} = {4 * gs:.4f}",
+        us >= 4 * gs, f"{us:.5f} vs 4 x {gs:.5f} = {4 * gs:.5f}",
         [t("utss_only", "gp2_r0.2", metric="shift_cost")],
     ))  # fmt: skip
     checks.append((
         "GP²'s shift cost at 20 % UTS within 1.25x of UTS-only's on 100 % UTS (the reference)",
-        gs <= 1.25 * rs, f"{gs:.4f} vs 1.25 x {rs:.4f} = {1.25 * rs:.4f}",
+        gs <= 1.25 * rs, f"{gs:.5f} vs 1.25 x {rs:.5f} = {1.25 * rs:.5f}",
         [t("gp2_r0.2", "uts_only_r1", metric="shift_cost")],
     ))  # fmt: skip
     wins = {r: t(f"gp2_r{r:g}", f"uts_only_r{r:g}") for r in ratios if r < 1.0}

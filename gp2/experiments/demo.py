@@ -365,8 +365,8 @@ def target_checks(table: dict[str, dict[str, float]], demo: DemoConfig) -> list[
         ref = table[demo.reference]["shift_cost"]
         check(
             row["shift_cost"] <= limit * ref,
-            f"{main} shift cost {row['shift_cost']:.4f} <= {limit} x {demo.reference}'s "
-            f"{ref:.4f} = {limit * ref:.4f}",
+            f"{main} shift cost {row['shift_cost']:.5f} <= {limit} x {demo.reference}'s "
+            f"{ref:.5f} = {limit * ref:.5f}",
         )
     stds = seed_stds(demo)
     for other in baselines:
