@@ -40,7 +40,7 @@ def test_fill_tables_replaces_only_the_marked_body(tmp_path):
     filled = fill_tables(text, tmp_path)
     assert filled.startswith("before\n<!-- table:demo -->\n| run |")
     assert "stale" not in filled and filled.endswith("<!-- /table:demo -->\nafter\n")
-    assert "| gp2 | 0.5000 | 0.5000 | 0.5000 | 0.5000 | 0.5 |" in filled
+    assert "| gp2 | 0.5000 | 0.5000 | 0.50000 | 0.5000 | 0.5 |" in filled  # shift: 5 decimals
     assert fill_tables(filled, tmp_path) == filled  # idempotent
 
 

@@ -48,6 +48,8 @@ def fill_tables(text: str, results_dir: Path) -> str:
 
 # --- the tables ---------------------------------------------------------------------------------
 
+# The rescored shift costs are ~0.002 on the rooms: one decimal more than the other columns.
+EXTRA_DIGITS = {"shift_cost": 1}
 DEMO_COLUMNS = (
     ("scale_delta1_err", "scale-only δ1.25 err"),
     ("scale_shift_delta1_err", "scale+shift δ1.25 err"),
@@ -57,12 +59,16 @@ DEMO_COLUMNS = (
 )
 
 
+def _demo_digits(key: str) -> int:
+    return 1 if key == "seconds" else 4 + EXTRA_DIGITS.get(key, 0)
+
+
 @TABLES.register("demo")
 def demo_table(results_dir: Path) -> str:
     """The demo's two runs (``demo.json``: its ``demo_results.json`` plus how it was run)."""
     demo = load_results(results_dir, "demo.json")
     rows = [
-        [run, *(fmt(values[key], 1 if key == "seconds" else 4) for key, _ in DEMO_COLUMNS)]
+        [run, *(fmt(values[key], _demo_digits(key)) for key, _ in DEMO_COLUMNS)]
         for run, values in demo["runs"].items()
     ]
     return markdown_table(["run", *(title for _, title in DEMO_COLUMNS)], rows)
@@ -104,7 +110,10 @@ def ablation_table(file_name: str) -> Callable[[Path], str]:
                 if split == "all" and len(cell["metrics"]) > 2:
                     continue
                 seeds = len(cell["seeds"])
-                cells_text = [fmt_stats(metrics.get(key)) for key, _ in ABLATION_COLUMNS]
+                cells_text = [
+                    fmt_stats(metrics.get(key), 3 + EXTRA_DIGITS.get(key, 0))
+                    for key, _ in ABLATION_COLUMNS
+                ]
                 rows.append([name, split, str(seeds), *cells_text])
         header = ["run", "test", "seeds", *(title for _, title in ABLATION_COLUMNS)]
         return markdown_table(header, rows)
@@ -142,7 +151,8 @@ def run_meta(file_name: str) -> Callable[[Path], str]:
         runs = ", ".join(f"{i['seconds'] / 60:.1f} min" for i in wall["invocations"])
         split = (
             f"scored on the sealed split(s) {', '.join(sealed['splits'])} (first scored "
-            f"{sealed['first_scored_utc']}, recipe frozen at {sealed['frozen_commit'][:10]})"
+            f"{sealed['first_scored_utc']}{_rescored(sealed)}, recipe frozen at "
+            f"{sealed['frozen_commit'][:10]})"
             if sealed
             else f"scored on split {result['evaluation']['split']}"
         )
@@ -163,6 +173,12 @@ for _tag in ("ablation_quick", "ablation", "backbones"):
 
 # Which of a frontier row's settings the table shows (the JSON keeps all of them).
 FRONTIER_SETTINGS = ("res", "num", "widths", "batch", "lr", "seed", "channels_last", "preset")
+
+
+def _rescored(sealed: Mapping[str, Any]) -> str:
+    """``", last scored <time>"`` when the split was scored again after its first scoring."""
+    last = sealed.get("last_scored_utc")
+    return f", last scored {last}" if last and last != sealed["first_scored_utc"] else ""
 
 
 def _setting_text(setting: Any) -> str:
