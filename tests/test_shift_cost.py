@@ -96,13 +96,13 @@ def test_the_committed_figures_are_what_the_metric_gives_now():
     committed = json.loads((RESULTS / "shift_cost.json").read_text(encoding="utf-8"))
     fresh = properties()
     for key in ("compression", "shift"):
-        assert committed[key] == pytest.approx(fresh[key], rel=1e-9, abs=1e-12), key
+        assert committed[key] == pytest.approx(fresh[key], rel=1e-9, abs=1e-10), key  # 0: ~1e-11
     spread = committed["rooms"]["disparity_std_over_median"]
     assert spread == pytest.approx(fresh["rooms"]["disparity_std_over_median"], rel=1e-9)
     for got, want in zip(
         committed["shift_under_noise"]["rows"], fresh["shift_under_noise"]["rows"]
     ):
-        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-10)
 
 
 def test_the_exponent_searched_on_a_subset_of_a_large_image_gives_the_full_search_costs(

@@ -252,7 +252,7 @@ def scale_fit_errors(
     """
     pred, gt, valid = _disparity_columns(disparity_pred, disparity_gt, mask)
     ratio = torch.where(valid, pred / torch.where(valid, gt, 1.0), 0.0)
-    return _fit_errors(ratio, _inverse_column(gt, valid), valid)
+    return _Fit.of(gt, valid).errors(ratio)
 
 
 def slope_fit_errors(
@@ -274,10 +274,11 @@ def slope_fit_errors(
     pred, gt, valid = _disparity_columns(disparity_pred, disparity_gt, mask)
     valid = valid & (pred > 0)
     log_pred = torch.log(torch.where(valid, pred, 1.0))
-    # About the median, so that D^a stays in range at any scale of D and any a.
-    log_pred = torch.where(valid, log_pred - _masked_median(log_pred, valid)[:, None], 0.0)
+    # About its mean, so that D^a stays in range at any scale of D and any a.
+    mean = log_pred.where(valid, 0.0).sum(1) / valid.sum(1).clamp_min(1)
+    log_pred = torch.where(valid, log_pred - mean[:, None], 0.0)
     log_gt = torch.where(valid, torch.log(torch.where(valid, gt, 1.0)), 0.0)
-    every = _PowerColumns(log_pred, log_gt, _inverse_column(gt, valid), valid)
+    every = _PowerColumns(log_pred, log_gt, gt, _Fit.of(gt, valid))
     search = every.subset(SLOPE_SEARCH_PIXELS)
     grid = torch.linspace(
         -SLOPE_LOG_RANGE, SLOPE_LOG_RANGE, SLOPE_GRID, dtype=torch.float64, device=pred.device
@@ -310,60 +311,73 @@ def _disparity_columns(
     return pred, gt, mask.flatten(1) & pred.isfinite() & gt.isfinite() & (gt > 0)
 
 
-def _inverse_column(gt: Tensor, valid: Tensor) -> Tensor:
-    return torch.where(valid, 1.0 / torch.where(valid, gt, 1.0), 0.0)
+class _Fit(NamedTuple):
+    """What every fit of one image set shares: the valid pixels as 0/1 weights ``[B,N]``, their
+    count ``[B]``, and the shift column ``1/D*`` at unit RMS over them, with its sum."""
 
+    weight: Tensor
+    count: Tensor
+    shift: Tensor
+    shift_sum: Tensor
 
-def _fit_errors(ratio: Tensor, inverse: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-    """``(min_s RMS(s * ratio - 1), min_s,t RMS(s * ratio + t * inverse - 1))`` over ``valid``,
-    per row of the ``[B,N]`` columns (0 off ``valid``); NaN with fewer than 3 valid pixels."""
-    count = valid.sum(1).double()
-    # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
-    ratio = ratio / _rms(ratio, count)[:, None]
-    inverse = inverse / _rms(inverse, count)[:, None]
-    a_rr, a_ru, a_uu = (ratio * ratio).sum(1), (ratio * inverse).sum(1), (inverse * inverse).sum(1)
-    b_r, b_u = ratio.sum(1), inverse.sum(1)
-    scale = b_r / a_rr.clamp_min(1e-300)
-    e_s = _rms(torch.where(valid, scale[:, None] * ratio - 1.0, 0.0), count)
-    det = a_rr * a_uu - a_ru**2
-    identifiable = det > 1e-9 * a_rr * a_uu  # else the shift column is the scale column
-    safe = torch.where(identifiable, det, 1.0)
-    s = (a_uu * b_r - a_ru * b_u) / safe
-    t = (a_rr * b_u - a_ru * b_r) / safe
-    residual = s[:, None] * ratio + t[:, None] * inverse - 1.0
-    e_st = torch.where(identifiable, _rms(torch.where(valid, residual, 0.0), count), e_s)
-    e_st = torch.minimum(e_st, e_s)  # the two-parameter fit is never worse, to rounding
-    nan = torch.full_like(e_s, math.nan)
-    enough = count >= 3
-    return torch.where(enough, e_s, nan), torch.where(enough, e_st, nan)
+    @staticmethod
+    def of(gt: Tensor, valid: Tensor) -> _Fit:
+        weight = valid.double()
+        count = weight.sum(1)
+        inverse = weight / torch.where(valid, gt, 1.0)
+        # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
+        inverse = inverse / _rms(inverse, count)[:, None]
+        return _Fit(weight, count, inverse, inverse.sum(1))
+
+    def errors(self, ratio: Tensor) -> tuple[Tensor, Tensor]:
+        """``(min_s RMS(s * ratio - 1), min_s,t RMS(s * ratio + t / D* - 1))`` per row of the
+        ``[B,N]`` ``ratio`` (0 off the valid pixels); NaN with fewer than 3 valid pixels."""
+        ratio = ratio / _rms(ratio, self.count)[:, None]
+        a_rr, a_ru, a_uu = self.count, (ratio * self.shift).sum(1), self.count  # unit RMS
+        b_r, b_u = ratio.sum(1), self.shift_sum
+        scale = b_r / a_rr.clamp_min(1e-300)
+        e_s = _rms((scale[:, None] * ratio - 1.0) * self.weight, self.count)
+        det = a_rr * a_uu - a_ru**2
+        identifiable = det > 1e-9 * a_rr * a_uu  # else the shift column is the scale column
+        safe = torch.where(identifiable, det, 1.0)
+        s = (a_uu * b_r - a_ru * b_u) / safe
+        t = (a_rr * b_u - a_ru * b_r) / safe
+        residual = (s[:, None] * ratio + t[:, None] * self.shift - 1.0) * self.weight
+        e_st = torch.where(identifiable, _rms(residual, self.count), e_s)
+        e_st = torch.minimum(e_st, e_s)  # the two-parameter fit is never worse, to rounding
+        enough = self.count >= 3
+        return e_s.where(enough, math.nan), e_st.where(enough, math.nan)
 
 
 class _PowerColumns(NamedTuple):
-    """``[B,N]`` columns of :func:`slope_fit_errors`: ``log D`` about its median, ``log D*``,
-    ``1/D*`` and the valid pixels (0 elsewhere)."""
+    """``[B,N]`` columns of :func:`slope_fit_errors`: ``log D`` about its mean and ``log D*``
+    (0 off the valid pixels), ``D*``, and the fit's shared columns."""
 
     log_pred: Tensor
     log_gt: Tensor
-    inverse: Tensor
-    valid: Tensor
+    gt: Tensor
+    fit: _Fit
 
     def errors(self, log_a: Tensor) -> tuple[Tensor, Tensor]:
-        """:func:`_fit_errors` of ``D^a / D*``, ``a = exp(log_a)`` per row."""
+        """:meth:`_Fit.errors` of ``D^a / D*``, ``a = exp(log_a)`` per row."""
         power = torch.exp(log_a)[:, None] * self.log_pred - self.log_gt
-        return _fit_errors(torch.where(self.valid, torch.exp(power), 0.0), self.inverse, self.valid)
+        return self.fit.errors(torch.exp(power) * self.fit.weight)
 
     def subset(self, at_most: int) -> _PowerColumns:
         """The columns on at most ``at_most`` valid pixels per row, evenly strided over them
         (all of them where there are fewer): where the exponent is searched, so that a large
         image costs no more than a small one there."""
-        count = self.valid.sum(1, keepdim=True)
-        stride = (count + at_most - 1).div(at_most, rounding_mode="floor").clamp_min(1)
-        rank = self.valid.long().cumsum(1) - 1
-        keep = self.valid & (rank % stride == 0)
-        width = max(int(keep.sum(1).max()), 1)
-        index = torch.argsort((~keep).to(torch.uint8), dim=1, stable=True)[:, :width]
-        kept = keep.gather(1, index)
-        return _PowerColumns(*(c.gather(1, index) for c in self[:3]), kept)
+        picked = []
+        for valid in self.fit.weight > 0:  # per image: every stride-th valid pixel
+            where = valid.nonzero()[:, 0]
+            picked.append(where[:: max(1, -(-len(where) // at_most))])
+        width = max(max(len(where) for where in picked), 1)
+        index = torch.zeros(len(picked), width, dtype=torch.long, device=self.gt.device)
+        kept = torch.zeros(len(picked), width, dtype=torch.bool, device=self.gt.device)
+        for row, where in enumerate(picked):
+            index[row, : len(where)], kept[row, : len(where)] = where, True
+        log_pred, log_gt, gt = (c.gather(1, index) for c in (self.log_pred, self.log_gt, self.gt))
+        return _PowerColumns(log_pred * kept, log_gt * kept, gt.where(kept, 1.0), _Fit.of(gt, kept))
 
 
 def _golden_minimum(
@@ -374,20 +388,22 @@ def _golden_minimum(
     step = float(grid[1] - grid[0])
     best = grid[on_grid.nan_to_num(math.inf).argmin(0)]
     low, high = best - step, best + step
+    inner_low, inner_high = high - GOLDEN * (high - low), low + GOLDEN * (high - low)
+    f_low, f_high = errors(inner_low)[which], errors(inner_high)[which]
     for _ in range(SLOPE_ITERATIONS):
-        inner_low, inner_high = high - GOLDEN * (high - low), low + GOLDEN * (high - low)
-        keep_low = errors(inner_low)[which] <= errors(inner_high)[which]
+        # Keep the bracket around the lower inner point; one new point per step (per image).
+        keep_low = f_low <= f_high
         high = torch.where(keep_low, inner_high, high)
         low = torch.where(keep_low, low, inner_low)
-    return (low + high) / 2
-
-
-def _masked_median(values: Tensor, valid: Tensor) -> Tensor:
-    """Per row of ``[B,N]``, the (lower) median of the valid entries; 0 where none is."""
-    sorted_values = torch.where(valid, values, math.inf).sort(1).values
-    middle = ((valid.sum(1) - 1).clamp_min(0) // 2).long()
-    median = sorted_values.gather(1, middle[:, None])[:, 0]
-    return torch.where(valid.any(1), median, 0.0)
+        probe = torch.where(keep_low, high - GOLDEN * (high - low), low + GOLDEN * (high - low))
+        f_probe = errors(probe)[which]
+        inner_low, inner_high, f_low, f_high = (
+            torch.where(keep_low, probe, inner_high),
+            torch.where(keep_low, inner_low, probe),
+            torch.where(keep_low, f_probe, f_high),
+            torch.where(keep_low, f_low, f_probe),
+        )
+    return torch.where(f_low <= f_high, inner_low, inner_high)
 
 
 def _rms(values: Tensor, count: Tensor) -> Tensor:
