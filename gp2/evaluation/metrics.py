@@ -33,13 +33,14 @@ from gp2.geometry import (
 from gp2.registry import METRICS
 
 # The exponent search of slope_fit_errors: log a on a grid over [-log 8, log 8] (neighbours
-# 0.13 apart), then golden-section steps (0.26 * 0.618^40 ~ 1e-9).
+# 0.13 apart), then finer grids of 9 points across the best point's neighbours, each a quarter
+# of the last spacing (0.13 / 4^14 ~ 5e-10), every grid's points in one batched evaluation.
 SLOPE_LOG_RANGE = math.log(8.0)
 SLOPE_GRID = 33
-SLOPE_ITERATIONS = 40
+SLOPE_POINTS = 9
+SLOPE_LEVELS = 14
 # Pixels per image the exponent is searched on (the errors themselves use every valid pixel).
 SLOPE_SEARCH_PIXELS = 16384
-GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 MIN_VALID_PIXELS = 10  # official GP² eval: an image counts when it has *more than* 10 valid pixels
 DEPTH_METRICS = (
     "delta1_err",
@@ -266,9 +267,9 @@ def slope_fit_errors(
         ``E_skt = min_s,a,t  RMS((s * D^a + t) / D* - 1)``
 
     over ``mask`` where ``D > 0``, ``a`` in ``[1/8, 8]``. Closed form in ``s, t`` for each
-    ``a``; ``a`` by a grid over ``log a`` refined by golden-section search, separately for each
-    error, on at most :data:`SLOPE_SEARCH_PIXELS` of the valid pixels (deterministic; to ~1e-9
-    in ``log a``: an exact power law leaves ``E_sk`` below 1e-9). ``E_skt <= E_sk`` always
+    ``a``; ``a`` by a grid over ``log a`` and finer grids about its best point, separately for
+    each error, on at most :data:`SLOPE_SEARCH_PIXELS` of the valid pixels (deterministic; to
+    ~5e-10 in ``log a``: an exact power law leaves ``E_sk`` below 1e-9). ``E_skt <= E_sk`` always
     (the shifted fit is also tried at ``E_sk``'s exponent). Both are invariant to the scale of
     either map; NaN with fewer than 3 valid pixels."""
     pred, gt, valid = _disparity_columns(disparity_pred, disparity_gt, mask)
@@ -280,11 +281,7 @@ def slope_fit_errors(
     log_gt = torch.where(valid, torch.log(torch.where(valid, gt, 1.0)), 0.0)
     every = _PowerColumns(log_pred, log_gt, gt, _Fit.of(gt, valid))
     search = every.subset(SLOPE_SEARCH_PIXELS)
-    grid = torch.linspace(
-        -SLOPE_LOG_RANGE, SLOPE_LOG_RANGE, SLOPE_GRID, dtype=torch.float64, device=pred.device
-    )
-    table = torch.stack([torch.stack(search.errors(g.expand(len(pred)))) for g in grid])
-    log_a_sk, log_a_skt = (_golden_minimum(search.errors, i, grid, table[:, i]) for i in (0, 1))
+    log_a_sk, log_a_skt = _refined_minima(search)
     e_sk, e_skt_at_sk = every.errors(log_a_sk)
     e_skt = torch.minimum(every.errors(log_a_skt)[1], e_skt_at_sk)
     return e_sk, torch.minimum(e_skt, e_sk)
@@ -323,26 +320,33 @@ class _Fit(NamedTuple):
     @staticmethod
     def of(gt: Tensor, valid: Tensor) -> _Fit:
         weight = valid.double()
-        count = weight.sum(1)
+        count = weight.sum(-1)
         inverse = weight / torch.where(valid, gt, 1.0)
         # Each column at unit RMS: the 2x2 systems stay well conditioned whatever the scales.
-        inverse = inverse / _rms(inverse, count)[:, None]
-        return _Fit(weight, count, inverse, inverse.sum(1))
+        inverse = inverse / _rms(inverse, count)[..., None]
+        return _Fit(weight, count, inverse, inverse.sum(-1))
+
+    def widened(self) -> _Fit:
+        """The same fit with a singleton dimension before the pixels: ``[B,1,N]``, ``[B,1]``,
+        to score several ratios ``[B,K,N]`` of each image at once."""
+        return _Fit(self.weight[:, None], self.count[:, None], self.shift[:, None],
+                    self.shift_sum[:, None])  # fmt: skip
 
     def errors(self, ratio: Tensor) -> tuple[Tensor, Tensor]:
-        """``(min_s RMS(s * ratio - 1), min_s,t RMS(s * ratio + t / D* - 1))`` per row of the
-        ``[B,N]`` ``ratio`` (0 off the valid pixels); NaN with fewer than 3 valid pixels."""
-        ratio = ratio / _rms(ratio, self.count)[:, None]
-        a_rr, a_ru, a_uu = self.count, (ratio * self.shift).sum(1), self.count  # unit RMS
-        b_r, b_u = ratio.sum(1), self.shift_sum
+        """``(min_s RMS(s * ratio - 1), min_s,t RMS(s * ratio + t / D* - 1))`` over the last
+        dimension of ``ratio`` (pixels; 0 off the valid ones), per row; NaN with fewer than 3
+        valid pixels."""
+        ratio = ratio / _rms(ratio, self.count)[..., None]
+        a_rr, a_ru, a_uu = self.count, (ratio * self.shift).sum(-1), self.count  # unit RMS
+        b_r, b_u = ratio.sum(-1), self.shift_sum
         scale = b_r / a_rr.clamp_min(1e-300)
-        e_s = _rms((scale[:, None] * ratio - 1.0) * self.weight, self.count)
+        e_s = _rms((scale[..., None] * ratio - 1.0) * self.weight, self.count)
         det = a_rr * a_uu - a_ru**2
         identifiable = det > 1e-9 * a_rr * a_uu  # else the shift column is the scale column
         safe = torch.where(identifiable, det, 1.0)
         s = (a_uu * b_r - a_ru * b_u) / safe
         t = (a_rr * b_u - a_ru * b_r) / safe
-        residual = (s[:, None] * ratio + t[:, None] * self.shift - 1.0) * self.weight
+        residual = (s[..., None] * ratio + t[..., None] * self.shift - 1.0) * self.weight
         e_st = torch.where(identifiable, _rms(residual, self.count), e_s)
         e_st = torch.minimum(e_st, e_s)  # the two-parameter fit is never worse, to rounding
         enough = self.count >= 3
@@ -359,7 +363,11 @@ class _PowerColumns(NamedTuple):
     fit: _Fit
 
     def errors(self, log_a: Tensor) -> tuple[Tensor, Tensor]:
-        """:meth:`_Fit.errors` of ``D^a / D*``, ``a = exp(log_a)`` per row."""
+        """:meth:`_Fit.errors` of ``D^a / D*``, ``a = exp(log_a)``: ``log_a`` ``[B]`` (one
+        exponent per image) or ``[B,K]`` (K of them, errors ``[B,K]``)."""
+        if log_a.dim() == 2:
+            power = torch.exp(log_a)[..., None] * self.log_pred[:, None] - self.log_gt[:, None]
+            return self.fit.widened().errors(torch.exp(power) * self.fit.weight[:, None])
         power = torch.exp(log_a)[:, None] * self.log_pred - self.log_gt
         return self.fit.errors(torch.exp(power) * self.fit.weight)
 
@@ -380,31 +388,30 @@ class _PowerColumns(NamedTuple):
         return _PowerColumns(log_pred * kept, log_gt * kept, gt.where(kept, 1.0), _Fit.of(gt, kept))
 
 
-def _golden_minimum(
-    errors: Callable[[Tensor], tuple[Tensor, Tensor]], which: int, grid: Tensor, on_grid: Tensor
-) -> Tensor:
-    """Per image, the ``log a`` that minimises ``errors(log a)[which]``: golden-section search
-    between the neighbours of the best grid point."""
+def _refined_minima(columns: _PowerColumns) -> tuple[Tensor, Tensor]:
+    """Per image, the ``log a`` that minimises ``E_s`` and the one that minimises ``E_st`` of
+    ``columns.errors``: the best point of a grid over ``log a``, then of ever finer grids
+    centred on it (so never worse than any point tried; an exponent on the first grid, such as
+    ``a = 1``, stays exact). Both searches share each batched evaluation."""
+    images = len(columns.log_pred)
+    grid = torch.linspace(
+        -SLOPE_LOG_RANGE, SLOPE_LOG_RANGE, SLOPE_GRID, dtype=torch.float64,
+        device=columns.log_pred.device,
+    )  # fmt: skip
+    points = grid.expand(images, 2, SLOPE_GRID)  # [B, which error, K]: both share the first
+    values = torch.stack(columns.errors(points[:, 0]), 1)
     step = float(grid[1] - grid[0])
-    best = grid[on_grid.nan_to_num(math.inf).argmin(0)]
-    low, high = best - step, best + step
-    inner_low, inner_high = high - GOLDEN * (high - low), low + GOLDEN * (high - low)
-    f_low, f_high = errors(inner_low)[which], errors(inner_high)[which]
-    for _ in range(SLOPE_ITERATIONS):
-        # Keep the bracket around the lower inner point; one new point per step (per image).
-        keep_low = f_low <= f_high
-        high = torch.where(keep_low, inner_high, high)
-        low = torch.where(keep_low, low, inner_low)
-        probe = torch.where(keep_low, high - GOLDEN * (high - low), low + GOLDEN * (high - low))
-        f_probe = errors(probe)[which]
-        inner_low, inner_high, f_low, f_high = (
-            torch.where(keep_low, probe, inner_high),
-            torch.where(keep_low, inner_low, probe),
-            torch.where(keep_low, f_probe, f_high),
-            torch.where(keep_low, f_low, f_probe),
-        )
-    return torch.where(f_low <= f_high, inner_low, inner_high)
+    for level in range(SLOPE_LEVELS + 1):
+        best = points.gather(-1, values.nan_to_num(math.inf).argmin(-1, keepdim=True))
+        if level == SLOPE_LEVELS:
+            break
+        offsets = torch.linspace(-step, step, SLOPE_POINTS, dtype=torch.float64,
+                                 device=best.device)  # fmt: skip
+        points, step = best + offsets, 2 * step / (SLOPE_POINTS - 1)
+        e_s, e_st = columns.errors(points.reshape(images, -1))
+        values = torch.stack([e_s[:, :SLOPE_POINTS], e_st[:, SLOPE_POINTS:]], 1)
+    return best[:, 0, 0], best[:, 1, 0]
 
 
 def _rms(values: Tensor, count: Tensor) -> Tensor:
-    return torch.sqrt((values * values).sum(1) / count.clamp_min(1.0))
+    return torch.sqrt((values * values).sum(-1) / count.clamp_min(1.0))
