@@ -281,10 +281,9 @@ def slope_fit_errors(
     log_gt = torch.where(valid, torch.log(torch.where(valid, gt, 1.0)), 0.0)
     every = _PowerColumns(log_pred, log_gt, gt, _Fit.of(gt, valid))
     search = every.subset(SLOPE_SEARCH_PIXELS)
-    log_a_sk, log_a_skt = _refined_minima(search)
-    e_sk, e_skt_at_sk = every.errors(log_a_sk)
-    e_skt = torch.minimum(every.errors(log_a_skt)[1], e_skt_at_sk)
-    return e_sk, torch.minimum(e_skt, e_sk)
+    e_s, e_st = every.errors(torch.stack(_refined_minima(search), 1))  # at [a_sk, a_skt]
+    # The shifted fit at E_sk's exponent is never worse than E_sk: nested whatever was found.
+    return e_s[:, 0], torch.minimum(e_st[:, 0], e_st[:, 1])
 
 
 def shift_cost(disparity_pred: Tensor, disparity_gt: Tensor, mask: Tensor) -> Tensor:
@@ -363,13 +362,10 @@ class _PowerColumns(NamedTuple):
     fit: _Fit
 
     def errors(self, log_a: Tensor) -> tuple[Tensor, Tensor]:
-        """:meth:`_Fit.errors` of ``D^a / D*``, ``a = exp(log_a)``: ``log_a`` ``[B]`` (one
-        exponent per image) or ``[B,K]`` (K of them, errors ``[B,K]``)."""
-        if log_a.dim() == 2:
-            power = torch.exp(log_a)[..., None] * self.log_pred[:, None] - self.log_gt[:, None]
-            return self.fit.widened().errors(torch.exp(power) * self.fit.weight[:, None])
-        power = torch.exp(log_a)[:, None] * self.log_pred - self.log_gt
-        return self.fit.errors(torch.exp(power) * self.fit.weight)
+        """:meth:`_Fit.errors` of ``D^a / D*``, ``a = exp(log_a)``, for ``K`` exponents per
+        image: ``log_a`` ``[B,K]``, errors ``[B,K]``."""
+        power = torch.exp(log_a)[..., None] * self.log_pred[:, None] - self.log_gt[:, None]
+        return self.fit.widened().errors(torch.exp(power) * self.fit.weight[:, None])
 
     def subset(self, at_most: int) -> _PowerColumns:
         """The columns on at most ``at_most`` valid pixels per row, evenly strided over them
